@@ -1,0 +1,3 @@
+from hip_lite.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,36 @@
+"""The fixed camera: RGB 48x64 uint8 from PyBullet's TinyRenderer (no GPU, no display needed)."""
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as p
+
+
+@dataclass(frozen=True)
+class Camera:
+    height: int = 48
+    width: int = 64
+    eye: tuple = (0.95, 0.0, 0.70)      # in front of the robot, looking back at it over the table
+    target: tuple = (0.36, 0.0, 0.06)
+    fov_deg: float = 36.0
+
+    def matrices(self):
+        view = p.computeViewMatrix(self.eye, self.target, (0, 0, 1))
+        proj = p.computeProjectionMatrixFOV(self.fov_deg, self.width / self.height, 0.05, 5.0)
+        return view, proj
+
+    def render(self, client: int) -> np.ndarray:
+        """An (H, W, 3) uint8 image of the scene."""
+        view, proj = self.matrices()
+        _, _, rgba, _, _ = p.getCameraImage(self.width, self.height, view, proj, shadow=0,
+                                            lightDirection=(0.4, -0.3, 1.0),
+                                            renderer=p.ER_TINY_RENDERER,
+                                            flags=p.ER_NO_SEGMENTATION_MASK, physicsClientId=client)
+        return np.asarray(rgba, dtype=np.uint8).reshape(self.height, self.width, 4)[..., :3].copy()
+
+    def project(self, point) -> tuple[float, float]:
+        """Pixel (column, row) of a world point: used to check what 'left' means on screen."""
+        view, proj = self.matrices()
+        v = np.array(view).reshape(4, 4).T @ np.append(point, 1.0)
+        c = np.array(proj).reshape(4, 4).T @ v
+        ndc = c[:3] / c[3]
+        return (ndc[0] + 1) / 2 * self.width, (1 - ndc[1]) / 2 * self.height

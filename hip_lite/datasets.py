@@ -1,0 +1,125 @@
+"""The three training sets of the paper, all cut from oracle executions of train tasks.
+
+- D_classify: (observation x_{i,1}, goal g, M candidate subgoals, index of the correct one)
+- D_video:    (T-frame trajectory tau_x, subgoal text w)
+- D_inv:      (frame x_t, robot state s_t)
+
+One oracle run per train task yields all three; the result is cached (artifact cache), so the
+notebooks share it and nothing is generated twice.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from hip_lite.cache import ArtifactCache, source_hash
+from hip_lite.envs import get_domain
+from hip_lite.episodes import run_episode
+from hip_lite.parallel import chunks, parallel_map
+from hip_lite.planners import OraclePlanner
+from hip_lite.scales import FRAMES_PER_SUBGOAL
+
+DATASET_SEED_OFFSET = 100_003  # train-task layouts come from their own random stream, not the eval one
+CODE = ("envs", "robot.py", "camera.py", "oracle.py", "episodes.py", "planners.py", "datasets.py")
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    env: str
+    n_tasks: int
+    seed: int = 0
+    T: int = FRAMES_PER_SUBGOAL
+
+
+@dataclass
+class OracleDataset:
+    config: DatasetConfig
+    frames: np.ndarray        # (N, T, H, W, 3) uint8: one row per executed subgoal
+    states: np.ndarray        # (N, T, 7) float32
+    subgoals: list[str]       # (N,)
+    goals: list[str]          # (N,)
+    task_index: np.ndarray    # (N,) which train task each clip came from
+    candidates: list[list[str]]  # (N, M) shuffled, for D_classify
+    labels: np.ndarray        # (N,) index of the correct subgoal in `candidates`
+    seconds: float            # generation wall time
+
+    def __len__(self) -> int:
+        return len(self.subgoals)
+
+    def classify(self):
+        """D_classify: (x_{i,1} (N,H,W,3), goals, candidates (N,M), labels (N,))."""
+        return self.frames[:, 0], self.goals, self.candidates, self.labels
+
+    def video(self):
+        """D_video: (tau_x (N,T,H,W,3), subgoal texts)."""
+        return self.frames, self.subgoals
+
+    def inverse_dynamics(self):
+        """D_inv: (frames (N*T,H,W,3), states (N*T,7))."""
+        n, t = self.frames.shape[:2]
+        return self.frames.reshape(n * t, *self.frames.shape[2:]), self.states.reshape(n * t, -1)
+
+    def summary(self) -> dict:
+        n_frames = int(np.prod(self.frames.shape[:2]))
+        return {"env": self.config.env, "tasks": self.config.n_tasks, "subgoal_clips": len(self),
+                "frames": n_frames, "seconds": round(self.seconds, 1),
+                "frames_per_second": round(n_frames / max(self.seconds, 1e-9), 1)}
+
+
+def _oracle_clips(job: tuple[DatasetConfig, list]) -> list[tuple[int, list]]:
+    """Worker: run the oracle on a chunk of (index, task) and return its clips per task."""
+    config, indexed_tasks = job
+    domain = get_domain(config.env)
+    out = []
+    with domain.make_env() as env:
+        planner = OraclePlanner(T=config.T)
+        for index, task in indexed_tasks:
+            result = run_episode(domain, env, planner, task, record=True)
+            if result.success < 1.0:
+                raise RuntimeError(f"the oracle failed on train task {index} ({result.goal!r}): a domain bug")
+            out.append((index, result.goal, result.clips))
+    return out
+
+
+def candidates_for(domain, goal: str, correct: str, rng: np.random.Generator) -> tuple[list[str], int]:
+    """M candidates: the correct subgoal plus M-1 others a text-only planner could propose, shuffled."""
+    pool = [w for w in dict.fromkeys(domain.candidate_subgoals(goal)) if w != correct]
+    others = list(rng.choice(pool, size=min(domain.num_candidates - 1, len(pool)), replace=False))
+    candidates = [correct] + [str(w) for w in others]
+    order = rng.permutation(len(candidates))
+    return [candidates[i] for i in order], int(np.argsort(order)[0])
+
+
+def generate_dataset(config: DatasetConfig, workers: int = 1) -> OracleDataset:
+    """Run the oracle on `config.n_tasks` train (seen-split) tasks and cut the three datasets."""
+    domain = get_domain(config.env)
+    start = time.time()
+    tasks = list(enumerate(domain.sample_tasks("seen", config.n_tasks, DATASET_SEED_OFFSET + config.seed)))
+    jobs = [(config, chunk) for chunk in chunks(tasks, max(1, workers) * 4)]
+    per_task = [row for rows in parallel_map(_oracle_clips, jobs, workers, desc=f"oracle data {config.env}")
+                for row in rows]
+    rng = np.random.default_rng(config.seed)
+    frames, states, subgoals, goals, index, cands, labels = [], [], [], [], [], [], []
+    for task_i, goal, clips in sorted(per_task, key=lambda r: r[0]):
+        for clip in clips:
+            frames.append(clip.frames)
+            states.append(clip.states)
+            subgoals.append(clip.subgoal)
+            goals.append(goal)
+            index.append(task_i)
+            c, label = candidates_for(domain, goal, clip.subgoal, rng)
+            cands.append(c)
+            labels.append(label)
+    return OracleDataset(config, np.stack(frames), np.stack(states), subgoals, goals, np.array(index),
+                         cands, np.array(labels), time.time() - start)
+
+
+def load_dataset(env: str, n_tasks: int, seed: int = 0, workers: int = 1,
+                 cache: ArtifactCache | None = None) -> OracleDataset:
+    """The cached oracle dataset for (env, n_tasks, seed), generated on first use."""
+    config = DatasetConfig(env, n_tasks, seed)
+    cache = cache or ArtifactCache()
+    return cache.get_or_build("oracle_dataset", asdict(config), source_hash(*CODE),
+                              lambda: generate_dataset(config, workers))

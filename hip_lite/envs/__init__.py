@@ -1,0 +1,15 @@
+"""The task domains, by name."""
+from hip_lite.envs.base import SPLITS, Domain, TabletopEnv, check_split
+from hip_lite.envs.paint_block import PaintBlock
+
+DOMAINS: dict[str, Domain] = {d.name: d for d in (PaintBlock(),)}
+
+
+def get_domain(name: str) -> Domain:
+    """The domain called `name`; raises ValueError listing the valid names."""
+    if name not in DOMAINS:
+        raise ValueError(f"unknown env {name!r}; valid envs: {', '.join(DOMAINS)}")
+    return DOMAINS[name]
+
+
+__all__ = ["DOMAINS", "SPLITS", "Domain", "TabletopEnv", "check_split", "get_domain"]

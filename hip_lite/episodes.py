@@ -1,0 +1,57 @@
+"""One closed-loop episode (Algorithm 1's outer loop): plan a subgoal, execute open loop, observe."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hip_lite.envs.base import Domain, TabletopEnv
+from hip_lite.planners import Planner
+from hip_lite.timing import Timer
+
+
+@dataclass
+class Clip:
+    """What happened while one subgoal was executed: T observations and T robot states."""
+    subgoal: str
+    frames: np.ndarray          # (T, H, W, 3) uint8, frames[0] = x_{i,1}
+    states: np.ndarray          # (T, 7)
+    video_plan: np.ndarray | None = None
+
+
+@dataclass
+class EpisodeResult:
+    goal: str
+    success: float
+    subgoals: list[str]
+    timer: Timer
+    clips: list[Clip] = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        return {"goal": self.goal, "success": self.success, "subgoals": self.subgoals,
+                "timing": self.timer.summary()}
+
+
+def run_episode(domain: Domain, env: TabletopEnv, planner: Planner, task, record: bool = False) -> EpisodeResult:
+    """Run `planner` on `task` until success, the planner stops, or the subgoal budget is spent."""
+    timer = Timer()
+    goal = domain.goal_text(task)
+    obs = env.reset(task)
+    planner.reset(env, task, goal)
+    subgoals, clips = [], []
+    for _ in range(domain.max_subgoals):
+        if env.success() >= 1.0:
+            break
+        plan = planner.plan(obs, timer)
+        if plan is None:
+            break
+        subgoals.append(plan.subgoal)
+        frames, states = [obs], [env.state()]
+        with timer("action_execution"):
+            for action in plan.actions:
+                frames.append(env.step(action))
+                states.append(env.state())
+        obs = frames[-1]
+        if record:
+            clips.append(Clip(plan.subgoal, np.stack(frames), np.stack(states).astype(np.float32), plan.video))
+    return EpisodeResult(goal, float(env.success()), subgoals, timer, clips)

@@ -1,0 +1,50 @@
+"""Closed-loop evaluation: success rate of a planner on seen or unseen tasks, with timings."""
+from __future__ import annotations
+
+import numpy as np
+
+from hip_lite.envs import check_split, get_domain
+from hip_lite.episodes import run_episode
+from hip_lite.parallel import chunks, parallel_map
+from hip_lite.planners import make_planner
+from hip_lite.scales import get_scale
+from hip_lite.timing import Timer
+
+
+def _evaluate_chunk(job) -> list[dict]:
+    env_name, planner_name, scale, indexed_tasks = job
+    domain = get_domain(env_name)
+    planner = make_planner(planner_name)
+    rows = []
+    with domain.make_env() as env:
+        for index, task in indexed_tasks:
+            result = run_episode(domain, env, planner, task)
+            rows.append({"task": index, **result.as_dict(), "_timer": result.timer})
+    return rows
+
+
+def evaluate(env: str, planner: str, split: str, tasks: int, seed: int = 0, scale: str = "ci",
+             workers: int = 1) -> dict:
+    """Evaluate `planner` on `tasks` tasks of `split`; returns the JSON-ready report."""
+    domain = get_domain(env)
+    check_split(split)
+    make_planner(planner)  # fail fast on an unknown planner
+    get_scale(scale)
+    indexed = list(enumerate(domain.sample_tasks(split, tasks, seed)))
+    jobs = [(env, planner, scale, chunk) for chunk in chunks(indexed, max(1, workers))]
+    rows = [r for rs in parallel_map(_evaluate_chunk, jobs, workers) for r in rs]
+    timer = Timer()
+    for row in rows:
+        timer.merge(row.pop("_timer"))
+    successes = [r["success"] for r in rows]
+    return {"env": env, "planner": planner, "split": split, "tasks": tasks, "seed": seed, "scale": scale,
+            "success_rate": float(np.mean(successes)) if successes else 0.0,
+            "results": sorted(rows, key=lambda r: r["task"]), "timing": timer.summary()}
+
+
+def mean_and_stderr(values) -> tuple[float, float]:
+    """Mean and standard error over seeds, as the paper reports."""
+    values = np.asarray(values, dtype=float)
+    if len(values) < 2:
+        return float(values.mean()), 0.0
+    return float(values.mean()), float(values.std(ddof=1) / np.sqrt(len(values)))

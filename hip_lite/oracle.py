@@ -1,0 +1,56 @@
+"""The scripted oracle: IK waypoints -> a T-step joint trajectory per subgoal.
+
+The oracle may read privileged simulator state (object poses); it is how the datasets are made
+and the upper bound every learned planner is compared with.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from hip_lite.envs.base import TabletopEnv, Waypoint
+from hip_lite.robot import STATE_DIM
+
+SEGMENT_OVERHEAD_M = 0.06   # each segment costs this much "distance" when allotting steps
+
+
+def allot_steps(lengths: list[float], transitions: int) -> list[int]:
+    """Split `transitions` control steps over segments in proportion to length (>= 1 each)."""
+    if transitions < len(lengths):
+        raise ValueError(f"{transitions} steps cannot cover {len(lengths)} waypoint segments; raise T")
+    weights = np.asarray(lengths) + SEGMENT_OVERHEAD_M
+    spare = transitions - len(lengths)
+    raw = weights / weights.sum() * spare
+    steps = np.floor(raw).astype(int)
+    for i in np.argsort(-(raw - steps))[: spare - steps.sum()]:  # largest remainders get the rest
+        steps[i] += 1
+    return list(steps + 1)
+
+
+def waypoint_states(env: TabletopEnv, waypoints: list[Waypoint], T: int) -> np.ndarray:
+    """States s_1..s_T (T, 7): s_1 is the current state, then straight tip lines between waypoints."""
+    robot = env.robot
+    q = robot.joint_angles()
+    start = robot.tip_pose()[0]
+    points = [start] + [np.asarray(w.position) for w in waypoints]
+    lengths = [float(np.linalg.norm(b - a)) for a, b in zip(points[:-1], points[1:])]
+    states = [robot.state()]
+    suction = robot.suction_on
+    for seg, n in enumerate(allot_steps(lengths, T - 1)):
+        a, b = points[seg], points[seg + 1]
+        for k in range(1, n + 1):
+            q = robot.ik(a + (b - a) * k / n, q)
+            on = waypoints[seg].suction if k == n else suction
+            states.append(np.append(q, float(on)))
+        suction = waypoints[seg].suction
+    return np.array(states)
+
+
+def oracle_states(env: TabletopEnv, subgoal: str, T: int) -> np.ndarray:
+    """The oracle's T-step state trajectory for `subgoal` from the current simulator state."""
+    return waypoint_states(env, env.subgoal_waypoints(subgoal), T)
+
+
+def hold_states(env: TabletopEnv, T: int) -> np.ndarray:
+    """T copies of the current state (what to do when there is nothing left to do)."""
+    return np.repeat(env.state()[None], T, axis=0).reshape(T, STATE_DIM)
+

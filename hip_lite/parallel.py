@@ -1,0 +1,37 @@
+"""Map a function over items in worker processes (each builds its own PyBullet client)."""
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+from typing import Callable, Iterable, TypeVar
+
+from tqdm.auto import tqdm
+
+X = TypeVar("X")
+Y = TypeVar("Y")
+
+
+def progress_enabled() -> bool:
+    """Progress bars are on unless HIP_LITE_PROGRESS=0."""
+    return os.environ.get("HIP_LITE_PROGRESS", "1") != "0"
+
+
+def parallel_map(fn: Callable[[X], Y], items: Iterable[X], workers: int = 1, desc: str = "") -> list[Y]:
+    """[fn(x) for x in items], in `workers` spawned processes when > 1, with a progress bar."""
+    items = list(items)
+    bar = dict(total=len(items), desc=desc, disable=not progress_enabled() or not desc, leave=False)
+    if workers <= 1 or len(items) <= 1:
+        return [fn(x) for x in tqdm(items, **bar)]
+    with mp.get_context("spawn").Pool(min(workers, len(items))) as pool:
+        return list(tqdm(pool.imap(fn, items), **bar))
+
+
+def chunks(items: list, n: int) -> list[list]:
+    """Split into n nearly equal contiguous chunks (empty ones dropped)."""
+    size, extra = divmod(len(items), n)
+    out, start = [], 0
+    for i in range(n):
+        end = start + size + (i < extra)
+        out.append(items[start:end])
+        start = end
+    return [c for c in out if c]

@@ -1,0 +1,81 @@
+"""Released weights: the trained `full`-scale models that ship inside the package.
+
+Each model is `hip_lite/weights/<name>.pt` (a state dict, fp16 where lossless enough) and
+`<name>.json` (its config, the commit that trained it, its sha256 and the command that retrains
+it). Loading verifies the checksum and that the stored config equals the one the code expects;
+a mismatch fails with a message naming the retraining command.
+"""
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+from dataclasses import asdict, is_dataclass
+from pathlib import Path
+from typing import Any
+
+from hip_lite import PACKAGE_DIR
+from hip_lite.cache import atomic_write_bytes
+from hip_lite.provenance import provenance
+
+WEIGHTS_ENV_VAR = "HIP_LITE_WEIGHTS"
+
+
+class WeightsError(RuntimeError):
+    """Released weights are missing, corrupt or were trained with another config."""
+
+
+def weights_dir() -> Path:
+    return Path(os.environ.get(WEIGHTS_ENV_VAR, PACKAGE_DIR / "weights"))
+
+
+def _config_dict(config: Any) -> dict:
+    data = asdict(config) if is_dataclass(config) else dict(config)
+    return json.loads(json.dumps(data, default=str))  # tuples -> lists, as stored
+
+
+def save_weights(name: str, state_dict: dict, config: Any, retrain_command: str,
+                 half: bool = True, **fields) -> Path:
+    """Release `state_dict` as `<name>.pt` (+ `<name>.json`); floating tensors stored fp16 if `half`."""
+    import torch
+
+    tensors = {k: (v.detach().cpu().half() if half and v.is_floating_point() else v.detach().cpu())
+               for k, v in state_dict.items()}
+    buffer = io.BytesIO()
+    torch.save(tensors, buffer)
+    payload = buffer.getvalue()
+    path = weights_dir() / f"{name}.pt"
+    atomic_write_bytes(path, payload)
+    meta = provenance(name=name, config=_config_dict(config), sha256=hashlib.sha256(payload).hexdigest(),
+                      retrain_command=retrain_command, fp16=half, **fields)
+    atomic_write_bytes(path.with_suffix(".json"), (json.dumps(meta, indent=1) + "\n").encode())
+    return path
+
+
+def weights_info(name: str) -> dict:
+    """The metadata record of released weights `name`."""
+    meta_path = weights_dir() / f"{name}.json"
+    if not meta_path.exists():
+        raise WeightsError(f"no released weights named {name!r} in {weights_dir()}")
+    return json.loads(meta_path.read_text())
+
+
+def load_weights(name: str, config: Any) -> dict:
+    """Load released weights as float32 tensors, verifying checksum and config."""
+    import torch
+
+    meta = weights_info(name)
+    retrain = meta.get("retrain_command", "the training command of this model")
+    payload = (weights_dir() / f"{name}.pt").read_bytes()
+    if hashlib.sha256(payload).hexdigest() != meta["sha256"]:
+        raise WeightsError(f"released weights {name!r} are corrupt (sha256 mismatch); "
+                           f"restore them from git or retrain with: {retrain}")
+    expected = _config_dict(config)
+    if meta["config"] != expected:
+        changed = sorted(k for k in set(expected) | set(meta["config"])
+                         if expected.get(k) != meta["config"].get(k))
+        raise WeightsError(f"released weights {name!r} were trained with another config "
+                           f"(differs in: {', '.join(changed)}); retrain with: {retrain}")
+    tensors = torch.load(io.BytesIO(payload), map_location="cpu", weights_only=True)
+    return {k: (v.float() if v.is_floating_point() else v) for k, v in tensors.items()}

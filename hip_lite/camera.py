@@ -2,7 +2,7 @@
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet as p
+from hip_lite.bullet import p
 
 
 @dataclass(frozen=True)

@@ -77,7 +77,7 @@ def make_packing_model(llm_sees_x: bool = False, eps: float = 0.05) -> Hierarchi
     executable = np.zeros((X, K, Tx, Ta), dtype=bool)
     for x in range(X):
         for w in np.flatnonzero(feasible[x]):
-            executable[x, w, w, w] = True
+            executable[x, w, w, w] = True  # video w shows object w moving; action w picks-places it
     return HierarchicalModel(
         goals=tuple(LLM_PRIOR),
         observations=tuple("in box: " + ("+".join(OBJECTS[o] for o in sorted(s)) or "-") for s in packed),

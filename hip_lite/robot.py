@@ -17,7 +17,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
-import pybullet as p
+from hip_lite.bullet import p
 import pybullet_data
 
 from hip_lite.cache import atomic_write_bytes

@@ -22,7 +22,7 @@ class Scale:
 
 SCALES = {
     "ci": Scale(name="ci", train_tasks=16, eval_tasks=4, eval_seeds=(0,)),
-    "full": Scale(name="full", train_tasks=2000, eval_tasks=50, eval_seeds=(0, 1, 2), dataset_workers=2),
+    "full": Scale(name="full", train_tasks=1000, eval_tasks=50, eval_seeds=(0, 1, 2), dataset_workers=2),
 }
 
 

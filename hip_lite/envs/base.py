@@ -12,7 +12,7 @@ import abc
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet as p
+from hip_lite.bullet import p
 
 from hip_lite.camera import Camera
 from hip_lite.robot import N_JOINTS, XArm6

@@ -17,7 +17,7 @@ import re
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet as p
+from hip_lite.bullet import p
 
 from hip_lite.envs.base import Domain, TabletopEnv, Waypoint, check_split
 
@@ -168,14 +168,23 @@ class PaintBlockEnv(TabletopEnv):
         bowl_colors = missing + [str(c) for c in rng.choice(others, 3 - len(missing), replace=False)]
         self.bowls = {}
         for color, xy in zip(bowl_colors, bowl_xy):
-            body = self.add_cylinder(BOWL_RADIUS, BOWL_HEIGHT, (*xy, BOWL_HEIGHT / 2), (*COLORS[color], 1.0))
-            self.bowls[body] = color
+            self.bowls[self._add_bowl(xy, color)] = color
         self.block_color = {}
         for color, need, xy in zip(task.colors, task.needs_paint, block_xy):
             shown = "white" if need else color
             body = self.add_box((BLOCK,) * 3, (*xy, BLOCK / 2), (*_rgb(shown), 1.0),
                                 yaw=float(rng.uniform(-0.4, 0.4)))
             self.block_color[body] = shown
+
+    def _add_bowl(self, xy, color: str) -> int:
+        """A coloured ring around a pale centre: an empty bowl looks different from a painted block in it."""
+        c = self.client
+        col = p.createCollisionShape(p.GEOM_CYLINDER, radius=BOWL_RADIUS, height=BOWL_HEIGHT, physicsClientId=c)
+        vis = p.createVisualShapeArray([p.GEOM_CYLINDER] * 2, radii=[BOWL_RADIUS, 0.6 * BOWL_RADIUS],
+                                       lengths=[BOWL_HEIGHT, BOWL_HEIGHT + 0.001],
+                                       visualFramePositions=[(0, 0, 0), (0, 0, 0.0005)],
+                                       rgbaColors=[(*COLORS[color], 1.0), (0.88, 0.88, 0.85, 1.0)], physicsClientId=c)
+        return p.createMultiBody(0, col, vis, (*xy, BOWL_HEIGHT / 2), physicsClientId=c)
 
     def _build_box(self, xy) -> None:
         (dx, dy), t, h = BOX_INNER, BOX_WALL_T, BOX_WALL_H

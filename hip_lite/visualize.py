@@ -1,0 +1,157 @@
+"""Pictures of tasks and episodes: frame strips, image grids, GIF animations, a task browser."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from PIL import Image, ImageDraw, ImageFont
+
+
+def frame_strip(frames: np.ndarray, n: int = 8, ax=None, title: str | None = None):
+    """Show n evenly spaced frames of a (T,H,W,3) clip side by side on one axis."""
+    import matplotlib.pyplot as plt
+
+    idx = np.linspace(0, len(frames) - 1, min(n, len(frames))).round().astype(int)
+    strip = np.concatenate([np.pad(frames[i], ((0, 0), (0, 2), (0, 0)), constant_values=255) for i in idx], axis=1)
+    if ax is None:
+        _, ax = plt.subplots(figsize=(1.3 * len(idx), 1.3))
+    ax.imshow(strip)
+    ax.set_xticks([(i + 0.5) * (frames.shape[2] + 2) for i in range(len(idx))], [f"t={i + 1}" for i in idx],
+                  fontsize=7)
+    ax.set_yticks([])
+    if title:
+        ax.set_title(title, fontsize=9)
+    return ax
+
+
+def _panel(frame: np.ndarray | None, label: str, zoom: int, size: tuple[int, int]) -> Image.Image:
+    h, w = size
+    if frame is None:
+        img = Image.new("RGB", (w * zoom, h * zoom), (60, 60, 60))
+        ImageDraw.Draw(img).text((6, h * zoom // 2 - 6), "no video plan", fill=(220, 220, 220),
+                                 font=ImageFont.load_default())
+    else:
+        img = Image.fromarray(frame).resize((w * zoom, h * zoom), Image.NEAREST)
+    canvas = Image.new("RGB", (img.width, img.height + 16), (255, 255, 255))
+    canvas.paste(img, (0, 16))
+    ImageDraw.Draw(canvas).text((4, 2), label, fill=(0, 0, 0), font=ImageFont.load_default())
+    return canvas
+
+
+def compose_frames(columns: dict[str, list], captions: list[str], zoom: int = 4) -> list[Image.Image]:
+    """Side-by-side panels per time step: `columns` maps a panel title to frames (or None)."""
+    length = len(captions)
+    sample = next(f for frames in columns.values() for f in frames if f is not None)
+    out = []
+    for t in range(length):
+        panels = [_panel(frames[t], title, zoom, sample.shape[:2]) for title, frames in columns.items()]
+        width = sum(p.width for p in panels) + 4 * (len(panels) - 1)
+        image = Image.new("RGB", (width, panels[0].height + 18), (255, 255, 255))
+        x = 0
+        for panel in panels:
+            image.paste(panel, (x, 0))
+            x += panel.width + 4
+        ImageDraw.Draw(image).text((4, panels[0].height + 3), captions[t], fill=(0, 0, 0),
+                                   font=ImageFont.load_default())
+        out.append(image)
+    return out
+
+
+def write_gif(images: list[Image.Image], path: str | Path, fps: float = 8.0) -> Path:
+    """Save PIL images as a looping GIF."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
+    return path
+
+
+def episode_animation(clips, goal: str, zoom: int = 4) -> list[Image.Image]:
+    """Observation x_{i,1} | video plan | execution, one subgoal after another."""
+    observation, plan, execution, captions = [], [], [], []
+    for i, clip in enumerate(clips):
+        T = len(clip.frames)
+        observation += [clip.frames[0]] * T
+        plan += list(clip.video_plan) if clip.video_plan is not None else [None] * T
+        execution += list(clip.frames)
+        captions += [f"{i + 1}: {clip.subgoal}"] * T
+    columns = {"observation x_i,1": observation, "video plan": plan, "execution": execution}
+    images = compose_frames(columns, captions, zoom)
+    goal_bar = Image.new("RGB", (images[0].width, 16), (235, 235, 245))
+    ImageDraw.Draw(goal_bar).text((4, 2), f"goal: {goal}", fill=(0, 0, 0), font=ImageFont.load_default())
+    framed = []
+    for image in images:
+        canvas = Image.new("RGB", (image.width, image.height + 16), (255, 255, 255))
+        canvas.paste(goal_bar, (0, 0))
+        canvas.paste(image, (0, 16))
+        framed.append(canvas)
+    return framed
+
+
+def image_grid(images, titles=None, ncols: int = 4, scale: float = 2.2):
+    """A figure of images in a grid, each with an optional (wrapped) title."""
+    import textwrap
+
+    import matplotlib.pyplot as plt
+
+    nrows = int(np.ceil(len(images) / ncols))
+    fig, axes = plt.subplots(nrows, ncols, figsize=(scale * ncols * 4 / 3, scale * nrows * 1.25), squeeze=False)
+    for i, ax in enumerate(axes.flat):
+        ax.axis("off")
+        if i < len(images):
+            ax.imshow(images[i])
+            if titles:
+                ax.set_title("\n".join(textwrap.wrap(titles[i], 34)), fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def episode_figure(clips, goal: str, frames_per_subgoal: int = 6):
+    """One row per executed subgoal: a strip of its frames, titled with the subgoal."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(clips), 1, figsize=(1.35 * frames_per_subgoal, 1.45 * len(clips)), squeeze=False)
+    for i, (clip, ax) in enumerate(zip(clips, axes[:, 0])):
+        frame_strip(clip.frames, frames_per_subgoal, ax=ax, title=f"subgoal {i + 1}: {clip.subgoal}")
+    fig.suptitle(f"goal: {goal}", fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def plot_states(states: np.ndarray, actions: np.ndarray | None = None):
+    """Joint angles and suction over one subgoal (and the actions, if given)."""
+    import matplotlib.pyplot as plt
+
+    ncols = 2 if actions is not None else 1
+    fig, axes = plt.subplots(1, ncols, figsize=(5 * ncols, 2.8), squeeze=False)
+    t = np.arange(1, len(states) + 1)
+    for j in range(6):
+        axes[0, 0].plot(t, states[:, j], label=f"joint {j + 1}")
+    axes[0, 0].step(t, states[:, 6], "k--", where="post", label="suction")
+    axes[0, 0].set(xlabel="t", ylabel="s_t (rad / on-off)", title="robot state s_t")
+    axes[0, 0].legend(fontsize=6, ncol=2)
+    if actions is not None:
+        for j in range(6):
+            axes[0, 1].plot(t[:-1], actions[:, j])
+        axes[0, 1].set(xlabel="t", ylabel="a_t[:6] (rad)", title="action a_t = s_{t+1} - s_t")
+    fig.tight_layout()
+    return fig
+
+
+def task_browser(domain, split: str = "unseen", n: int = 50, seed: int = 0):
+    """An ipywidgets browser: pick a split and a task index, see its first observation, goal and plan."""
+    import ipywidgets as widgets
+    import matplotlib.pyplot as plt
+
+    env = domain.make_env()
+
+    def show(split=split, index=0):
+        task = domain.sample_tasks(split, n, seed)[index]
+        obs = env.reset(task)
+        fig, ax = plt.subplots(figsize=(4, 3))
+        ax.imshow(obs)
+        ax.axis("off")
+        ax.set_title(domain.goal_text(task), fontsize=7)
+        plt.show()
+        print("plan:\n  " + "\n  ".join(env.plan()))
+
+    return widgets.interactive(show, split=["seen", "unseen"], index=widgets.IntSlider(0, 0, n - 1))

@@ -1,0 +1,57 @@
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from hip_lite import REPO_ROOT
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "hip_lite", *args], capture_output=True, text=True,
+                          cwd=REPO_ROOT, timeout=300)
+
+
+def test_evaluate_oracle_json():
+    out = run_cli("evaluate", "--env", "paint-block", "--planner", "oracle", "--split", "unseen",
+                  "--tasks", "3", "--seed", "0", "--scale", "ci", "--json")
+    assert out.returncode == 0, out.stderr
+    report = json.loads(out.stdout)
+    assert {"env", "planner", "split", "tasks", "seed", "success_rate", "results", "timing"} <= set(report)
+    assert report["success_rate"] == 1.0 and len(report["results"]) == 3
+    assert all({"goal", "success"} <= set(r) for r in report["results"])
+    assert {"action_planning", "action_execution"} <= set(report["timing"])
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["evaluate", "--env", "nope", "--planner", "oracle"], "unknown env"),
+    (["evaluate", "--env", "paint-block", "--planner", "nope"], "unknown planner"),
+    (["evaluate", "--env", "paint-block", "--planner", "oracle", "--split", "test"], "unknown split"),
+    (["evaluate", "--env", "paint-block", "--planner", "oracle", "--scale", "huge"], "unknown scale"),
+    (["demo", "--env", "paint-block", "--goal", "make tea"], "unknown word"),
+    (["reproduce", "--only", "99"], "no notebook matches"),
+    (["fly"], "invalid choice"),
+])
+def test_bad_input_is_one_line_without_traceback(args, needle):
+    out = run_cli(*args)
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0] and "Traceback" not in out.stderr
+
+
+def test_demo_writes_a_gif(tmp_path):
+    gif = tmp_path / "demo.gif"
+    out = run_cli("demo", "--env", "paint-block", "--goal",
+                  "in brown box, stack pink block on red block and place blue block left of them", "--out", str(gif))
+    assert out.returncode == 0, out.stderr
+    assert gif.read_bytes()[:6] == b"GIF89a" and "success: 1.00" in out.stdout
+
+
+def test_readme_and_ci_run_the_same_test_command():
+    readme = (REPO_ROOT / "README.md").read_text()
+    commands = re.findall(r"pytest[^`\n]*--nbval[^`\n]*", readme)
+    assert commands, "README names no test command"
+    ci = (REPO_ROOT / ".ci" / "run").read_text()
+    assert all(c.strip() in ci for c in commands)

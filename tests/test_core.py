@@ -1,0 +1,110 @@
+import json
+import warnings
+
+import numpy as np
+import pytest
+
+from hip_lite.cache import ArtifactCache, artifact_key, source_hash
+from hip_lite.figures import figures_dir, save_figure, save_result, load_result
+from hip_lite.scales import get_scale
+from hip_lite.seeding import set_seed
+from hip_lite.weights import WeightsError, load_weights, save_weights, weights_info
+
+
+def test_cache_builds_once_then_reuses(tmp_path):
+    cache, calls = ArtifactCache(tmp_path), []
+
+    def build():
+        calls.append(1)
+        return {"x": np.arange(5)}
+
+    first = cache.get_or_build("thing", {"n": 5}, "v1", build)
+    second = cache.get_or_build("thing", {"n": 5}, "v1", build)
+    assert len(calls) == 1 and np.array_equal(first["x"], second["x"])
+    cache.get_or_build("thing", {"n": 6}, "v1", build)   # other config
+    cache.get_or_build("thing", {"n": 5}, "v2", build)   # other code version
+    assert len(calls) == 3
+
+
+@pytest.mark.parametrize("damage", ["corrupt", "truncate", "no_sidecar"])
+def test_cache_rebuilds_a_damaged_entry(tmp_path, damage):
+    cache = ArtifactCache(tmp_path)
+    cache.get_or_build("thing", {"n": 1}, "v", lambda: [1, 2, 3])
+    path = cache.path("thing", {"n": 1}, "v")
+    if damage == "corrupt":
+        data = bytearray(path.read_bytes())
+        data[-3] ^= 0xFF
+        path.write_bytes(bytes(data))
+    elif damage == "truncate":
+        path.write_bytes(path.read_bytes()[:5])
+    else:
+        path.with_suffix(".json").unlink()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert cache.get_or_build("thing", {"n": 1}, "v", lambda: [4, 5]) == [4, 5]
+    assert cache.load("thing", {"n": 1}, "v") == [4, 5]
+
+
+def test_cache_location_follows_the_environment(isolated_outputs):
+    assert ArtifactCache().root == isolated_outputs / "cache"
+
+
+def test_artifact_key_and_source_hash_are_stable():
+    assert artifact_key("a", {"x": 1, "y": 2}, "c") == artifact_key("a", {"y": 2, "x": 1}, "c")
+    assert artifact_key("a", {"x": 1}, "c") != artifact_key("a", {"x": 2}, "c")
+    assert source_hash("robot.py") == source_hash("robot.py") != source_hash("camera.py")
+
+
+def test_weights_round_trip_and_verification(isolated_outputs):
+    torch = pytest.importorskip("torch")
+    state = {"w": torch.randn(4, 3), "steps": torch.tensor(7)}
+    config = {"width": 3, "layers": [1, 2]}
+    save_weights("tiny", state, config, retrain_command="python -m hip_lite train tiny --scale full")
+    loaded = load_weights("tiny", config)
+    assert torch.allclose(loaded["w"], state["w"], atol=1e-2) and loaded["steps"].item() == 7
+    info = weights_info("tiny")
+    assert {"commit", "sha256", "config", "retrain_command"} <= set(info)
+    with pytest.raises(WeightsError, match="differs in: width.*python -m hip_lite train tiny"):
+        load_weights("tiny", {"width": 4, "layers": [1, 2]})
+    path = isolated_outputs / "weights" / "tiny.pt"
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    path.write_bytes(bytes(data))
+    with pytest.raises(WeightsError, match="corrupt"):
+        load_weights("tiny", config)
+    with pytest.raises(WeightsError, match="no released weights"):
+        load_weights("missing", config)
+
+
+def test_figures_go_to_runs_below_full_scale(isolated_outputs):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots()
+    ax.plot([0, 1])
+    png = save_figure(fig, "demo", "ci", paper_figure=True, seeds=[0], tasks=3)
+    plt.close(fig)
+    assert png.parent == figures_dir("ci") == isolated_outputs / "runs" / "ci" / "figures"
+    assert png.exists() and png.with_suffix(".pdf").exists()
+    record = json.loads(png.with_suffix(".json").read_text())
+    assert {"scale", "seeds", "tasks", "commit", "device", "wall_time_s"} <= set(record)
+    save_result({"acc": 0.5}, "table", "ci", seeds=[0])
+    assert load_result("table", "ci") == {"acc": 0.5}
+
+
+def test_unknown_scale():
+    with pytest.raises(ValueError, match="valid scales: ci, full"):
+        get_scale("huge")
+
+
+def test_set_seed_makes_everything_repeatable():
+    import random
+
+    import torch
+
+    set_seed(3)
+    a = (random.random(), np.random.rand(), torch.rand(1).item())
+    set_seed(3)
+    assert a == (random.random(), np.random.rand(), torch.rand(1).item())

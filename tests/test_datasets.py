@@ -1,0 +1,35 @@
+import numpy as np
+
+from hip_lite.cache import ArtifactCache
+from hip_lite.datasets import load_dataset
+from hip_lite.robot import actions_from_states
+
+
+def test_oracle_dataset_views_and_labels(tmp_path, paint_block):
+    data = load_dataset("paint-block", 3, cache=ArtifactCache(tmp_path))
+    n = len(data)
+    assert 12 <= n <= 18                                  # 4-6 subgoals per task
+    assert data.frames.shape == (n, 16, 48, 64, 3) and data.frames.dtype == np.uint8
+    x1, goals, candidates, labels = data.classify()
+    assert x1.shape == (n, 48, 64, 3)
+    assert all(len(c) == paint_block.num_candidates and len(set(c)) == len(c) for c in candidates)
+    assert [c[label] for c, label in zip(candidates, labels)] == data.subgoals
+    frames, states = data.inverse_dynamics()
+    assert frames.shape == (n * 16, 48, 64, 3) and states.shape == (n * 16, 7)
+    same_task = data.task_index[1:] == data.task_index[:-1]
+    # consecutive subgoals of one task chain: the last frame of one clip is the first of the next
+    assert all(np.array_equal(data.frames[i + 1, 0], data.frames[i, -1]) for i in np.flatnonzero(same_task))
+    # suction switches on once and off once per pick-and-place
+    for clip_states in data.states:
+        assert np.count_nonzero(np.diff(clip_states[:, 6]) > 0) == 1
+        assert np.abs(actions_from_states(clip_states)[:, :6]).max() < 0.6
+
+
+def test_dataset_is_cached_and_train_tasks_are_seen(tmp_path, paint_block):
+    cache = ArtifactCache(tmp_path)
+    first = load_dataset("paint-block", 2, cache=cache)
+    second = load_dataset("paint-block", 2, cache=cache)
+    assert first.seconds == second.seconds              # loaded, not regenerated
+    for goal in first.goals:
+        colors, _ = paint_block.parse_goal(goal)
+        assert paint_block.split_of(type("T", (), {"colors": colors})()) == "seen"

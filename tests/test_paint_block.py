@@ -1,0 +1,115 @@
+import itertools
+
+import numpy as np
+import pytest
+
+from hip_lite.envs import get_domain
+from hip_lite.envs.paint_block import COLOR_SPLITS, COLORS, LEFT
+from hip_lite.episodes import run_episode
+from hip_lite.planners import OraclePlanner
+
+
+def test_color_splits_are_disjoint_and_cover_all_triples():
+    seen, unseen = COLOR_SPLITS["seen"], COLOR_SPLITS["unseen"]
+    assert not seen & unseen
+    assert len(seen | unseen) == len(list(itertools.combinations(COLORS, 3)))
+    assert len(unseen) == 30
+
+
+@pytest.mark.parametrize("split", ["seen", "unseen"])
+def test_sampled_tasks_stay_in_their_split(paint_block, split):
+    tasks = paint_block.sample_tasks(split, 200, seed=3)
+    assert all(paint_block.split_of(t) == split for t in tasks)
+    assert all(frozenset(t.colors) in COLOR_SPLITS[split] for t in tasks)
+
+
+def test_task_sampling_is_deterministic(paint_block):
+    assert paint_block.sample_tasks("unseen", 20, 5) == paint_block.sample_tasks("unseen", 20, 5)
+    assert paint_block.sample_tasks("unseen", 20, 5) != paint_block.sample_tasks("unseen", 20, 6)
+    assert paint_block.sample_tasks("seen", 20, 5) != paint_block.sample_tasks("unseen", 20, 5)
+
+
+def test_goal_round_trip(paint_block):
+    for task in paint_block.sample_tasks("seen", 100, 0):
+        colors, relations = paint_block.parse_goal(paint_block.goal_text(task))
+        assert colors == task.colors and relations == task.relations
+
+
+@pytest.mark.parametrize("goal, needle", [
+    ("in brown box, stack magenta block on red block and place blue block left of them", "valid colours"),
+    ("in brown box, stack pink block under red block and place blue block left of them", "valid relations"),
+    ("in brown box, place pink block on red block and place blue block left of them", "grammar"),
+    ("stack pink block", "grammar"),
+    ("in brown box, stack red block on red block and place blue block left of them", "three different"),
+])
+def test_bad_goals_raise_with_vocabulary(paint_block, goal, needle):
+    with pytest.raises(ValueError, match=needle):
+        paint_block.parse_goal(goal)
+
+
+def test_malformed_subgoal_raises(paint_block):
+    with pytest.raises(ValueError, match="malformed"):
+        paint_block.parse_subgoal("paint the block")
+
+
+def test_plans_have_four_to_six_subgoals(paint_block, paint_env):
+    lengths = set()
+    for task in paint_block.sample_tasks("seen", 40, 1):
+        paint_env.reset(task)
+        lengths.add(len(paint_env.plan()))
+    assert lengths == {4, 5, 6}
+
+
+def test_candidate_pool_contains_the_plan(paint_block, paint_env):
+    for task in paint_block.sample_tasks("unseen", 10, 2):
+        paint_env.reset(task)
+        pool = paint_block.candidate_subgoals(paint_block.goal_text(task))
+        assert set(paint_env.plan()) <= set(pool) and len(pool) == paint_block.num_candidates
+
+
+@pytest.mark.parametrize("split", ["seen", "unseen"])
+def test_oracle_solves_every_task(paint_block, paint_env, split):
+    for task in paint_block.sample_tasks(split, 8, 11):
+        result = run_episode(paint_block, paint_env, OraclePlanner(), task)
+        assert result.success == 1.0, result.goal
+        assert len(result.subgoals) == len(paint_env.plan())
+
+
+def test_nothing_is_solved_at_the_start(paint_block, paint_env):
+    for task in paint_block.sample_tasks("unseen", 10, 4):
+        paint_env.reset(task)
+        assert paint_env.success() == 0.0
+
+
+def test_white_block_is_painted_in_a_bowl(paint_block, paint_env):
+    task = paint_block.sample_tasks("unseen", 1, 0)[0]
+    paint_env.reset(task)
+    subgoal = paint_env.next_subgoal()
+    color = subgoal.split()[-2]
+    assert subgoal.startswith("place white block in") and not paint_env.blocks_of(color)
+    run_planner_step(paint_env, subgoal)
+    assert paint_env.blocks_of(color) and paint_env.subgoal_done(subgoal)
+
+
+def run_planner_step(env, subgoal):
+    from hip_lite.oracle import oracle_states
+    from hip_lite.robot import actions_from_states
+
+    env.execute(actions_from_states(oracle_states(env, subgoal, 16)), render=False)
+
+
+def test_left_is_image_left(paint_env):
+    cam = paint_env.camera
+    centre = np.array([0.4, 0.0, 0.02])
+    left = centre + np.append(0.1 * LEFT, 0.0)
+    assert cam.project(left)[0] < cam.project(centre)[0] - 3
+
+
+def test_observation_is_48x64_uint8(paint_block, paint_env):
+    obs = paint_env.reset(paint_block.sample_tasks("seen", 1, 0)[0])
+    assert obs.shape == (48, 64, 3) and obs.dtype == np.uint8 and obs.std() > 10
+
+
+def test_unknown_env_lists_valid_names():
+    with pytest.raises(ValueError, match="valid envs: paint-block"):
+        get_domain("kitchen")

@@ -1,0 +1,68 @@
+import numpy as np
+import pytest
+
+from hip_lite.bullet import p
+from hip_lite.robot import XArm6, actions_from_states, states_from_actions
+
+
+def test_action_state_round_trip():
+    rng = np.random.default_rng(0)
+    states = np.concatenate([rng.normal(size=(16, 6)), rng.integers(0, 2, (16, 1))], axis=1)
+    actions = actions_from_states(states)
+    assert actions.shape == (15, 7)
+    np.testing.assert_allclose(actions[:, :6], states[1:, :6] - states[:-1, :6])
+    np.testing.assert_array_equal(actions[:, 6], states[1:, 6])
+    np.testing.assert_allclose(states_from_actions(states[0], actions), states)
+
+
+def test_step_applies_paper_action_semantics(paint_block, paint_env):
+    paint_env.reset(paint_block.sample_tasks("seen", 1, 0)[0])
+    s0 = paint_env.state()
+    action = np.array([0.05, -0.03, 0.04, 0.0, 0.02, -0.05, 0.0])
+    paint_env.step(action, render=False)
+    s1 = paint_env.state()
+    np.testing.assert_allclose(s1[:6] - s0[:6], action[:6], atol=1e-6)
+    assert s1[6] == action[6]
+
+
+def test_suction_attaches_only_in_reach_and_releases(paint_block, paint_env):
+    paint_env.reset(paint_block.sample_tasks("seen", 1, 0)[0])
+    robot = paint_env.robot
+    block = paint_env.graspable_bodies()[0]
+    pos = paint_env.pose(block)
+    q = robot.ik((pos[0], pos[1], 0.15), robot.joint_angles())
+    robot.set_joint_angles(q)
+    robot.set_suction(True, [block])
+    assert robot.suction_on and robot.grasped() is None  # 11 cm above: sucks air
+    robot.set_suction(False, [block])
+    robot.set_joint_angles(robot.ik((pos[0], pos[1], pos[2] + 0.022), q))
+    robot.set_suction(True, [block])
+    assert robot.grasped() == (block, -1)
+    robot.set_suction(False, [block])
+    assert robot.grasped() is None and not robot.suction_on
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_primitive_arm_has_the_mesh_arm_kinematics(seed):
+    """The primitive URDF only changes visuals: link6 poses agree with the original for random q."""
+    c = p.connect(p.DIRECT)
+    try:
+        prim, mesh = XArm6(c), XArm6(c, meshes=True)
+        rng = np.random.default_rng(seed)
+        for _ in range(5):
+            q = rng.uniform(np.maximum(prim.lower, -2), np.minimum(prim.upper, 2))
+            prim.set_joint_angles(q)
+            mesh.set_joint_angles(q)
+            a = p.getLinkState(prim.body, prim.joints[-1], computeForwardKinematics=True, physicsClientId=c)[4]
+            b = p.getLinkState(mesh.body, mesh.joints[-1], computeForwardKinematics=True, physicsClientId=c)[4]
+            np.testing.assert_allclose(a, b, atol=1e-6)
+    finally:
+        p.disconnect(c)
+
+
+def test_ik_reaches_the_workspace_corners(paint_env, paint_block):
+    paint_env.reset(paint_block.sample_tasks("seen", 1, 0)[0])
+    robot = paint_env.robot
+    for target in [(0.25, -0.27, 0.03), (0.25, 0.27, 0.03), (0.58, -0.27, 0.03), (0.58, 0.27, 0.03)]:
+        q = robot.ik(target, robot.joint_angles())
+        np.testing.assert_allclose(robot.fk_tip(q), target, atol=3e-3)

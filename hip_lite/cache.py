@@ -84,6 +84,7 @@ class ArtifactCache:
         self.root = Path(root) if root is not None else default_cache_dir()
 
     def path(self, name: str, config: Any, code_version: str) -> Path:
+        """Where the artifact for (name, config, code_version) lives."""
         return self.root / name / f"{artifact_key(name, config, code_version)}.pkl"
 
     def load(self, name: str, config: Any, code_version: str) -> Any | None:

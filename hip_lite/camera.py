@@ -14,6 +14,7 @@ class Camera:
     fov_deg: float = 36.0
 
     def matrices(self):
+        """PyBullet view and projection matrices."""
         view = p.computeViewMatrix(self.eye, self.target, (0, 0, 1))
         proj = p.computeProjectionMatrixFOV(self.fov_deg, self.width / self.height, 0.05, 5.0)
         return view, proj

@@ -1,13 +1,16 @@
-"""The command line: `python -m hip_lite reproduce | evaluate | demo`.
+"""The command line: `python -m hip_lite reproduce | evaluate | train | demo`.
 
 Bad input (unknown env, planner, split, scale or goal text) exits with status 2 and one line on
-stderr, without a traceback.
+stderr, without a traceback. Set HIP_LITE_DEBUG=1 to see the traceback instead.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
+
+from hip_lite.weights import WeightsError
 
 
 class _Parser(argparse.ArgumentParser):
@@ -29,27 +32,39 @@ def _build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--env", required=True)
     ev.add_argument("--planner", required=True)
     ev.add_argument("--split", default="unseen")
-    ev.add_argument("--tasks", type=int, default=20)
+    ev.add_argument("--tasks", type=int, help="tasks to evaluate (default: the scale's eval_tasks)")
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--scale", default="ci")
     ev.add_argument("--workers", type=int, default=1)
     ev.add_argument("--json", action="store_true", help="print one JSON object")
+
+    tr = sub.add_parser("train", help="train one model resumably into the artifact cache")
+    tr.add_argument("model", help="e.g. inverse-dynamics-resnet, inverse-dynamics-vit")
+    tr.add_argument("--env", required=True)
+    tr.add_argument("--scale", default="full")
+    tr.add_argument("--minutes", type=float, help="stop (with a checkpoint) after this long; rerun to continue")
+    tr.add_argument("--workers", type=int, default=2, help="processes for dataset generation")
+    tr.add_argument("--release", action="store_true", help="when done at full scale, write hip_lite/weights/")
 
     demo = sub.add_parser("demo", help="plan and execute one task, write an animation")
     demo.add_argument("--env", required=True)
     demo.add_argument("--planner", default="oracle")
     demo.add_argument("--goal", help="goal text (default: a random unseen task)")
     demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--out", default="runs/demo.gif")
+    demo.add_argument("--out", help="GIF path (default: runs/demo.gif)")
     return parser
 
 
 def _evaluate(args) -> None:
     from hip_lite.evaluation import evaluate
 
-    if args.tasks < 1:
-        raise ValueError("--tasks must be at least 1")
-    report = evaluate(args.env, args.planner, args.split, args.tasks, args.seed, args.scale, args.workers)
+    from hip_lite.scales import get_scale
+
+    tasks = get_scale(args.scale).eval_tasks if args.tasks is None else args.tasks
+    _require(tasks >= 1, "--tasks must be at least 1")
+    _require(args.seed >= 0, "--seed must be non-negative")
+    _require(args.workers >= 1, "--workers must be at least 1")
+    report = evaluate(args.env, args.planner, args.split, tasks, args.seed, args.scale, args.workers)
     if args.json:
         print(json.dumps(report))
         return
@@ -59,22 +74,43 @@ def _evaluate(args) -> None:
         print(f"  {name:<20} {t['mean_s']:.4f} s per call, {t['calls']} calls")
 
 
+def _require(condition: bool, message: str) -> None:
+    if not condition:
+        raise ValueError(message)
+
+
+def _train(args) -> None:
+    from hip_lite.envs import get_domain
+    from hip_lite.training_registry import train_model
+
+    get_domain(args.env)
+    result = train_model(args.model, args.env, args.scale, args.minutes, args.workers, args.release)
+    state = "done" if result.done else "stopped early (rerun the same command to continue)"
+    print(f"{args.model} on {args.env} at scale {args.scale}: step {len(result.log.steps)}, "
+          f"last loss {result.log.smoothed()[-1]:.4f}, {state}")
+
+
 def _demo(args) -> None:
     from hip_lite.visualize import episode_animation, write_gif
     from hip_lite.envs import get_domain
     from hip_lite.episodes import run_episode
     from hip_lite.planners import make_planner
 
+    from hip_lite.figures import RUNS_ENV_VAR
+
+    _require(args.seed >= 0, "--seed must be non-negative")
     domain = get_domain(args.env)
-    planner = make_planner(args.planner)
+    planner = make_planner(args.planner, args.env)
     task = domain.task_from_goal(args.goal, args.seed) if args.goal else domain.sample_tasks("unseen", 1, args.seed)[0]
+    out = args.out or os.path.join(os.environ.get(RUNS_ENV_VAR, "runs"), "demo.gif")
     with domain.make_env() as env:
         result = run_episode(domain, env, planner, task, record=True)
-    path = write_gif(episode_animation(result.clips, result.goal), args.out)
+    path = write_gif(episode_animation(result.clips, result.goal), out)
     print(f"goal: {result.goal}\nsubgoals: {len(result.subgoals)}, success: {result.success:.2f}\nwrote {path}")
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the command line; returns the exit status."""
     try:
         args = _build_parser().parse_args(argv)
         if args.command == "reproduce":
@@ -83,9 +119,13 @@ def main(argv: list[str] | None = None) -> int:
             reproduce(args.scale, args.only, args.out, args.force)
         elif args.command == "evaluate":
             _evaluate(args)
+        elif args.command == "train":
+            _train(args)
         else:
             _demo(args)
-    except ValueError as exc:
+    except (ValueError, WeightsError, OSError) as exc:
+        if os.environ.get("HIP_LITE_DEBUG"):
+            raise
         print(f"error: {exc}", file=sys.stderr)
         return 2
     return 0

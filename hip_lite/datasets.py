@@ -5,7 +5,8 @@
 - D_inv:      (frame x_t, robot state s_t)
 
 One oracle run per train task yields all three; the result is cached (artifact cache), so the
-notebooks share it and nothing is generated twice.
+notebooks share it and nothing is generated twice. The same code with split="unseen" makes the
+held-out test trajectories.
 """
 from __future__ import annotations
 
@@ -21,7 +22,6 @@ from hip_lite.parallel import chunks, parallel_map
 from hip_lite.planners import OraclePlanner
 from hip_lite.scales import FRAMES_PER_SUBGOAL
 
-DATASET_SEED_OFFSET = 100_003  # train-task layouts come from their own random stream, not the eval one
 CODE = ("envs", "robot.py", "camera.py", "oracle.py", "episodes.py", "planners.py", "datasets.py")
 
 
@@ -31,6 +31,7 @@ class DatasetConfig:
     n_tasks: int
     seed: int = 0
     T: int = FRAMES_PER_SUBGOAL
+    split: str = "seen"       # training data always comes from seen tasks; "unseen" makes test data
 
 
 @dataclass
@@ -62,13 +63,14 @@ class OracleDataset:
         return self.frames.reshape(n * t, *self.frames.shape[2:]), self.states.reshape(n * t, -1)
 
     def summary(self) -> dict:
+        """Sizes and generation throughput."""
         n_frames = int(np.prod(self.frames.shape[:2]))
         return {"env": self.config.env, "tasks": self.config.n_tasks, "subgoal_clips": len(self),
                 "frames": n_frames, "seconds": round(self.seconds, 1),
                 "frames_per_second": round(n_frames / max(self.seconds, 1e-9), 1)}
 
 
-def _oracle_clips(job: tuple[DatasetConfig, list]) -> list[tuple[int, list]]:
+def _oracle_clips(job: tuple[DatasetConfig, list]) -> list[tuple[int, str, list]]:
     """Worker: run the oracle on a chunk of (index, task) and return its clips per task."""
     config, indexed_tasks = job
     domain = get_domain(config.env)
@@ -93,10 +95,10 @@ def candidates_for(domain, goal: str, correct: str, rng: np.random.Generator) ->
 
 
 def generate_dataset(config: DatasetConfig, workers: int = 1) -> OracleDataset:
-    """Run the oracle on `config.n_tasks` train (seen-split) tasks and cut the three datasets."""
+    """Run the oracle on `config.n_tasks` tasks of `config.split` and cut the three datasets."""
     domain = get_domain(config.env)
     start = time.time()
-    tasks = list(enumerate(domain.sample_tasks("seen", config.n_tasks, DATASET_SEED_OFFSET + config.seed)))
+    tasks = list(enumerate(domain.sample_tasks(config.split, config.n_tasks, config.seed, purpose="train")))
     jobs = [(config, chunk) for chunk in chunks(tasks, max(1, workers) * 4)]
     per_task = [row for rows in parallel_map(_oracle_clips, jobs, workers, desc=f"oracle data {config.env}")
                 for row in rows]
@@ -116,10 +118,10 @@ def generate_dataset(config: DatasetConfig, workers: int = 1) -> OracleDataset:
                          cands, np.array(labels), time.time() - start)
 
 
-def load_dataset(env: str, n_tasks: int, seed: int = 0, workers: int = 1,
+def load_dataset(env: str, n_tasks: int, seed: int = 0, workers: int = 1, split: str = "seen",
                  cache: ArtifactCache | None = None) -> OracleDataset:
-    """The cached oracle dataset for (env, n_tasks, seed), generated on first use."""
-    config = DatasetConfig(env, n_tasks, seed)
+    """The cached oracle dataset for (env, n_tasks, seed, split), generated on first use."""
+    config = DatasetConfig(env, n_tasks, seed, split=split)
     cache = cache or ArtifactCache()
     return cache.get_or_build("oracle_dataset", asdict(config), source_hash(*CODE),
                               lambda: generate_dataset(config, workers))

@@ -48,8 +48,8 @@ def run_episode(domain: Domain, env: TabletopEnv, planner: Planner, task, record
         subgoals.append(plan.subgoal)
         frames, states = [obs], [env.state()]
         with timer("action_execution"):
-            for action in plan.actions:
-                frames.append(env.step(action))
+            for t, action in enumerate(plan.actions):  # without a recording, only the last frame is needed
+                frames.append(env.step(action, render=record or t == len(plan.actions) - 1))
                 states.append(env.state())
         obs = frames[-1]
         if record:

@@ -14,7 +14,7 @@ from hip_lite.timing import Timer
 def _evaluate_chunk(job) -> list[dict]:
     env_name, planner_name, scale, indexed_tasks = job
     domain = get_domain(env_name)
-    planner = make_planner(planner_name)
+    planner = make_planner(planner_name, env_name)
     rows = []
     with domain.make_env() as env:
         for index, task in indexed_tasks:
@@ -28,7 +28,7 @@ def evaluate(env: str, planner: str, split: str, tasks: int, seed: int = 0, scal
     """Evaluate `planner` on `tasks` tasks of `split`; returns the JSON-ready report."""
     domain = get_domain(env)
     check_split(split)
-    make_planner(planner)  # fail fast on an unknown planner
+    make_planner(planner, env)  # fail fast on an unknown planner or missing weights
     get_scale(scale)
     indexed = list(enumerate(domain.sample_tasks(split, tasks, seed)))
     jobs = [(env, planner, scale, chunk) for chunk in chunks(indexed, max(1, workers))]
@@ -40,11 +40,3 @@ def evaluate(env: str, planner: str, split: str, tasks: int, seed: int = 0, scal
     return {"env": env, "planner": planner, "split": split, "tasks": tasks, "seed": seed, "scale": scale,
             "success_rate": float(np.mean(successes)) if successes else 0.0,
             "results": sorted(rows, key=lambda r: r["task"]), "timing": timer.summary()}
-
-
-def mean_and_stderr(values) -> tuple[float, float]:
-    """Mean and standard error over seeds, as the paper reports."""
-    values = np.asarray(values, dtype=float)
-    if len(values) < 2:
-        return float(values.mean()), 0.0
-    return float(values.mean()), float(values.std(ddof=1) / np.sqrt(len(values)))

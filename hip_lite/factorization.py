@@ -126,7 +126,10 @@ def product_of_experts(p_theta: np.ndarray, p_phi: np.ndarray, p_psi: np.ndarray
 
 
 def _kl(p: np.ndarray, q: np.ndarray, axis) -> np.ndarray:
-    return np.sum(np.where(p > 0, p * np.log(_cond(p, q) + (p <= 0)), 0.0), axis=axis)
+    """KL(p || q); +inf where q puts no mass on something p can do (a support mismatch)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        terms = np.where(p > 0, p * np.log(np.where(p > 0, p, 1.0) / q), 0.0)
+    return np.sum(terms, axis=axis)
 
 
 def factorization_gap(m: HierarchicalModel) -> dict[str, float]:
@@ -135,7 +138,8 @@ def factorization_gap(m: HierarchicalModel) -> dict[str, float]:
     t_w, t_x, t_a = chain_rule_terms(P)
     p_Theta, poe = t_w * t_x * t_a, product_of_experts(*experts(P))
     kl = (P.sum((2, 3, 4)) * _kl(p_Theta, poe, axis=(2, 3, 4))).sum()
-    return {"max_abs": float(np.abs(p_Theta - poe).max()), "kl": max(float(kl), 0.0)}  # KL >= 0; drop -1e-16
+    kl = float(kl)
+    return {"max_abs": float(np.abs(p_Theta - poe).max()), "kl": 0.0 if -1e-12 < kl < 0 else kl}  # round-off only
 
 
 def assumption_gaps(m: HierarchicalModel) -> dict[str, float]:

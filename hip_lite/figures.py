@@ -28,15 +28,20 @@ def figures_dir(scale: str) -> Path:
     return REPO_ROOT / "figures" if scale == "full" else runs_dir(scale) / "figures"
 
 
-def _record(path: Path, scale: str, fields: dict) -> None:
-    record = provenance(scale=scale, wall_time_s=round(time.time() - _STARTED, 1), **fields)
-    atomic_write_bytes(path, (json.dumps(record, indent=1, default=str) + "\n").encode())
+def _record(scale: str, seeds, tasks, fields: dict) -> dict:
+    return provenance(scale=scale, seeds=seeds, tasks=tasks, wall_time_s=round(time.time() - _STARTED, 1),
+                      **fields)
 
 
-def save_figure(fig, name: str, scale: str, paper_figure: bool = False, **fields) -> Path:
+def _write_json(path: Path, obj) -> None:
+    atomic_write_bytes(path, (json.dumps(obj, indent=1, default=str) + "\n").encode())
+
+
+def save_figure(fig, name: str, scale: str, *, seeds, tasks, paper_figure: bool = False, **fields) -> Path:
     """Save `fig` as PNG (and PDF when it regenerates a paper figure) plus `<name>.json` provenance.
 
-    `fields` should name what produced it: seeds, tasks per split, env, ... Returns the PNG path.
+    `seeds` and `tasks` (per split; None where they do not apply) are required so no record lacks
+    them; `fields` add what else produced it (env, notebook, ...). Returns the PNG path.
     """
     out = figures_dir(scale)
     out.mkdir(parents=True, exist_ok=True)
@@ -44,18 +49,16 @@ def save_figure(fig, name: str, scale: str, paper_figure: bool = False, **fields
     fig.savefig(png, dpi=120, bbox_inches="tight")
     if paper_figure:
         fig.savefig(out / f"{name}.pdf", bbox_inches="tight")
-    _record(out / f"{name}.json", scale, {"figure": png.name, **fields})
+    _write_json(out / f"{name}.json", _record(scale, seeds, tasks, {"figure": png.name, **fields}))
     return png
 
 
-def save_result(data: dict, name: str, scale: str, **fields) -> Path:
+def save_result(data: dict, name: str, scale: str, *, seeds, tasks, **fields) -> Path:
     """Save a results table (JSON-serialisable dict) as `<name>.result.json` with provenance inline."""
     out = figures_dir(scale)
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"{name}.result.json"
-    record = provenance(scale=scale, wall_time_s=round(time.time() - _STARTED, 1), **fields)
-    atomic_write_bytes(path, (json.dumps({"provenance": record, "data": data}, indent=1, default=str)
-                              + "\n").encode())
+    _write_json(path, {"provenance": _record(scale, seeds, tasks, fields), "data": data})
     return path
 
 

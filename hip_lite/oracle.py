@@ -48,9 +48,3 @@ def waypoint_states(env: TabletopEnv, waypoints: list[Waypoint], T: int) -> np.n
 def oracle_states(env: TabletopEnv, subgoal: str, T: int) -> np.ndarray:
     """The oracle's T-step state trajectory for `subgoal` from the current simulator state."""
     return waypoint_states(env, env.subgoal_waypoints(subgoal), T)
-
-
-def hold_states(env: TabletopEnv, T: int) -> np.ndarray:
-    """T copies of the current state (what to do when there is nothing left to do)."""
-    return np.repeat(env.state()[None], T, axis=0).reshape(T, STATE_DIM)
-

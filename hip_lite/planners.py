@@ -43,7 +43,7 @@ class OraclePlanner(Planner):
 
     name = "oracle"
 
-    def __init__(self, T: int = FRAMES_PER_SUBGOAL):
+    def __init__(self, env: str | None = None, T: int = FRAMES_PER_SUBGOAL):
         self.T = T
 
     def plan(self, obs: np.ndarray, timer: Timer) -> SubgoalPlan | None:
@@ -56,11 +56,43 @@ class OraclePlanner(Planner):
         return SubgoalPlan(subgoal, actions)
 
 
-PLANNERS = {"oracle": OraclePlanner}
+class ReplayPlanner(OraclePlanner):
+    """Isolates action planning: the oracle's subgoal and its *rendered* rollout serve as a perfect
+    video plan; the learned inverse dynamics p_psi turns that video into the executed actions.
+
+    The rollout is imagined by running the oracle in the simulator and then restoring the state.
+    """
+
+    def __init__(self, env: str, encoder: str, T: int = FRAMES_PER_SUBGOAL):
+        from hip_lite.inverse_dynamics import load_released
+
+        super().__init__(env, T)
+        self.name = f"replay-{encoder}"
+        self.inverse_dynamics = load_released(env, encoder)
+
+    def plan(self, obs: np.ndarray, timer: Timer) -> SubgoalPlan | None:
+        with timer("subgoal_selection"):
+            subgoal = self.env.next_subgoal()
+        if subgoal is None:
+            return None
+        with timer("visual_planning"):  # here: render the oracle's rollout, then undo it
+            snap = self.env.snapshot()
+            video = np.stack([obs] + self.env.execute(actions_from_states(oracle_states(self.env, subgoal, self.T))))
+            self.env.restore(snap)
+        with timer("action_planning"):
+            actions = self.inverse_dynamics.predict_actions(video)
+        return SubgoalPlan(subgoal, actions, video=video)
 
 
-def make_planner(name: str, **kwargs) -> Planner:
-    """The planner called `name`; raises ValueError listing the valid names."""
+PLANNERS = {
+    "oracle": OraclePlanner,
+    "replay-resnet": lambda env: ReplayPlanner(env, "resnet"),
+    "replay-vit": lambda env: ReplayPlanner(env, "vit"),
+}
+
+
+def make_planner(name: str, env: str) -> Planner:
+    """The planner called `name` for domain `env`; raises ValueError listing the valid names."""
     if name not in PLANNERS:
         raise ValueError(f"unknown planner {name!r}; valid planners: {', '.join(PLANNERS)}")
-    return PLANNERS[name](**kwargs)
+    return PLANNERS[name](env)

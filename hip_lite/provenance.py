@@ -5,14 +5,17 @@ import subprocess
 from hip_lite import REPO_ROOT
 from hip_lite.devices import describe_device
 
+CODE_PATHS = ("hip_lite", "notebooks/*.ipynb", "pyproject.toml", "environment.txt")
+
 
 def git_commit() -> str:
     """The current commit (with '+dirty' when the work tree has changes), or 'unknown' outside git."""
     try:
         sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO_ROOT, capture_output=True,
                              text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO_ROOT,
-                               capture_output=True, text=True, check=True).stdout.strip()
+        # only the code counts: a run that rewrites figures/ must not mark its own results dirty
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", *CODE_PATHS],
+                               cwd=REPO_ROOT, capture_output=True, text=True, check=True).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
     return sha + ("+dirty" if dirty else "")

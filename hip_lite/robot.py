@@ -1,8 +1,8 @@
 """The xArm6 with a suction end effector, drawn with primitive shapes for fast rendering.
 
 The kinematics (joint origins, axes, limits) come from `pybullet_data/xarm/xarm6_robot.urdf`; its
-visual meshes are replaced by cylinders and spheres because TinyRenderer draws the meshes ~20x
-slower (measured in notebook 00). Only the suction cup has a collision shape, so the arm never
+visual meshes are replaced by cylinders because TinyRenderer draws the meshes about ten times
+slower (measured in notebook 00 with `benchmarks.render_fps`). Only the suction cup has a collision shape, so the arm never
 shoves objects: it touches the world only through suction, as in Ravens.
 
 Robot state s (7-d) = 6 joint angles + suction on/off. The paper's action semantics:
@@ -10,6 +10,7 @@ a_t[:6] = s_{t+1}[:6] - s_t[:6] and a_t[6] = s_{t+1}[6].
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 import tempfile
@@ -60,10 +61,8 @@ def _rpy_aligning_z_to(v: np.ndarray) -> tuple[float, float, float]:
 def _visual(link: ET.Element, xyz, rpy, geometry: str, color: str) -> None:
     vis = ET.SubElement(link, "visual")
     ET.SubElement(vis, "origin", xyz=" ".join(f"{c:.5f}" for c in xyz), rpy=" ".join(f"{c:.5f}" for c in rpy))
-    geom = ET.SubElement(vis, "geometry")
-    ET.fromstring(geometry)  # validate
-    geom.append(ET.fromstring(geometry))
-    mat = ET.SubElement(vis, "material", name=f"c{abs(hash(color)) % 997}")
+    ET.SubElement(vis, "geometry").append(ET.fromstring(geometry))
+    mat = ET.SubElement(vis, "material", name="m" + color.replace(" ", "_").replace(".", ""))
     ET.SubElement(mat, "color", rgba=color)
 
 
@@ -110,6 +109,7 @@ def _add_suction_cup(robot: ET.Element) -> None:
     ET.SubElement(joint, "origin", xyz=f"0 0 {SUCTION_OFFSET:.4f}", rpy="0 0 0")  # frame at the cup's tip
 
 
+@functools.lru_cache(maxsize=1)
 def primitive_urdf_path() -> Path:
     """Write the primitive URDF once per content hash into the temp dir and return its path."""
     text = primitive_urdf_text()
@@ -129,8 +129,7 @@ class XArm6:
             urdf = str(Path(pybullet_data.getDataPath()) / "xarm" / "xarm6_robot.urdf")
         else:
             urdf = str(primitive_urdf_path())
-        self.body = p.loadURDF(urdf, base_position, useFixedBase=True, physicsClientId=client,
-                               flags=p.URDF_USE_SELF_COLLISION_EXCLUDE_ALL_PARENTS)
+        self.body = p.loadURDF(urdf, base_position, useFixedBase=True, physicsClientId=client)
         names = {p.getJointInfo(self.body, j, physicsClientId=client)[1].decode(): j
                  for j in range(p.getNumJoints(self.body, physicsClientId=client))}
         self.joints = [names[f"joint{i}"] for i in range(1, N_JOINTS + 1)]
@@ -143,6 +142,7 @@ class XArm6:
 
     # --- state -------------------------------------------------------------------------------
     def joint_angles(self) -> np.ndarray:
+        """The 6 joint angles (rad)."""
         return np.array([p.getJointState(self.body, j, physicsClientId=self.client)[0] for j in self.joints])
 
     def state(self) -> np.ndarray:
@@ -150,6 +150,7 @@ class XArm6:
         return np.append(self.joint_angles(), float(self.suction_on))
 
     def set_joint_angles(self, q: np.ndarray) -> None:
+        """Teleport the joints to q (no physics step)."""
         for j, angle in zip(self.joints, q):
             p.resetJointState(self.body, j, float(angle), 0.0, physicsClientId=self.client)
 
@@ -174,6 +175,7 @@ class XArm6:
         p.resetBaseVelocity(self._grasp[1], (0, 0, 0), (0, 0, 0), physicsClientId=self.client)
 
     def tip_pose(self) -> tuple[np.ndarray, np.ndarray]:
+        """World position and orientation (quaternion) of the suction cup's tip."""
         link = p.getLinkState(self.body, self.tip, computeForwardKinematics=True, physicsClientId=self.client)
         return np.array(link[4]), np.array(link[5])
 
@@ -210,8 +212,8 @@ class XArm6:
         return None if self._grasp is None else self._grasp[1:]
 
     def set_suction(self, on: bool, candidates: list[int]) -> None:
-        """Turn suction on (attach the nearest candidate body in reach) or off (release)."""
-        if on and not self.suction_on:
+        """Suction on: attach the nearest candidate in reach (retried every step while nothing is held); off: release."""
+        if on and self._grasp is None:  # vacuum on and nothing held: grip whatever touches the cup
             self.suction_on = True
             self._attach(candidates)
         elif not on and self.suction_on:
@@ -219,6 +221,20 @@ class XArm6:
             if self._grasp is not None:
                 p.removeConstraint(self._grasp[0], physicsClientId=self.client)
                 self._grasp = None
+
+    def snapshot(self) -> tuple:
+        """The suction state (the joints are saved with the PyBullet state)."""
+        return self.suction_on, None if self._grasp is None else (self._grasp[1], self._grasp[2], self._grasp_offset)
+
+    def restore(self, snap: tuple) -> None:
+        """Undo suction changes since `snapshot` (call after restoring the PyBullet state)."""
+        if self._grasp is not None:
+            p.removeConstraint(self._grasp[0], physicsClientId=self.client)
+            self._grasp = None
+        self.suction_on, grasp = snap
+        if grasp is not None:
+            body, link, (rel_pos, rel_orn) = grasp
+            self._constrain(body, link, rel_pos, rel_orn)
 
     def _attach(self, candidates: list[int]) -> None:
         best = None
@@ -236,7 +252,9 @@ class XArm6:
         else:
             obj_pos, obj_orn = p.getLinkState(body, link, physicsClientId=self.client)[4:6]
         inv_pos, inv_orn = p.invertTransform(tip_pos, tip_orn)
-        rel_pos, rel_orn = p.multiplyTransforms(inv_pos, inv_orn, obj_pos, obj_orn)
+        self._constrain(body, link, *p.multiplyTransforms(inv_pos, inv_orn, obj_pos, obj_orn))
+
+    def _constrain(self, body: int, link: int, rel_pos, rel_orn) -> None:
         constraint = p.createConstraint(self.body, self.tip, body, link, p.JOINT_FIXED, (0, 0, 0),
                                         parentFramePosition=rel_pos, childFramePosition=(0, 0, 0),
                                         parentFrameOrientation=rel_orn, physicsClientId=self.client)

@@ -21,6 +21,7 @@ class Timer:
             self.calls[component] += 1
 
     def merge(self, other: "Timer") -> None:
+        """Add another timer's seconds and calls to this one."""
         for name, sec in other.seconds.items():
             self.seconds[name] += sec
             self.calls[name] += other.calls[name]

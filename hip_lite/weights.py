@@ -27,6 +27,7 @@ class WeightsError(RuntimeError):
 
 
 def weights_dir() -> Path:
+    """`$HIP_LITE_WEIGHTS` if set, else hip_lite/weights/."""
     return Path(os.environ.get(WEIGHTS_ENV_VAR, PACKAGE_DIR / "weights"))
 
 
@@ -53,25 +54,29 @@ def save_weights(name: str, state_dict: dict, config: Any, retrain_command: str,
     return path
 
 
-def weights_info(name: str) -> dict:
+def weights_info(name: str, retrain_command: str | None = None) -> dict:
     """The metadata record of released weights `name`."""
     meta_path = weights_dir() / f"{name}.json"
     if not meta_path.exists():
-        raise WeightsError(f"no released weights named {name!r} in {weights_dir()}")
+        hint = f"; train and release them with: {retrain_command}" if retrain_command else ""
+        raise WeightsError(f"no released weights named {name!r} in {weights_dir()}{hint}")
     return json.loads(meta_path.read_text())
 
 
-def load_weights(name: str, config: Any) -> dict:
-    """Load released weights as float32 tensors, verifying checksum and config."""
+def load_weights(name: str, config: Any | None, retrain_command: str | None = None) -> dict:
+    """Load released weights as float32 tensors, verifying checksum and (unless None) config."""
     import torch
 
-    meta = weights_info(name)
+    meta = weights_info(name, retrain_command)
     retrain = meta.get("retrain_command", "the training command of this model")
-    payload = (weights_dir() / f"{name}.pt").read_bytes()
+    path = weights_dir() / f"{name}.pt"
+    if not path.exists():
+        raise WeightsError(f"released weights {name!r} have metadata but no {path.name}; retrain with: {retrain}")
+    payload = path.read_bytes()
     if hashlib.sha256(payload).hexdigest() != meta["sha256"]:
         raise WeightsError(f"released weights {name!r} are corrupt (sha256 mismatch); "
                            f"restore them from git or retrain with: {retrain}")
-    expected = _config_dict(config)
+    expected = meta["config"] if config is None else _config_dict(config)
     if meta["config"] != expected:
         changed = sorted(k for k in set(expected) | set(meta["config"])
                          if expected.get(k) != meta["config"].get(k))

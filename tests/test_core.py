@@ -90,7 +90,7 @@ def test_figures_go_to_runs_below_full_scale(isolated_outputs):
     assert png.exists() and png.with_suffix(".pdf").exists()
     record = json.loads(png.with_suffix(".json").read_text())
     assert {"scale", "seeds", "tasks", "commit", "device", "wall_time_s"} <= set(record)
-    save_result({"acc": 0.5}, "table", "ci", seeds=[0])
+    save_result({"acc": 0.5}, "table", "ci", seeds=[0], tasks=3)
     assert load_result("table", "ci") == {"acc": 0.5}
 
 

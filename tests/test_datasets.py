@@ -19,9 +19,11 @@ def test_oracle_dataset_views_and_labels(tmp_path, paint_block):
     same_task = data.task_index[1:] == data.task_index[:-1]
     # consecutive subgoals of one task chain: the last frame of one clip is the first of the next
     assert all(np.array_equal(data.frames[i + 1, 0], data.frames[i, -1]) for i in np.flatnonzero(same_task))
-    # suction switches on once and off once per pick-and-place
+    # suction switches on once and off once per pick-and-place, and is off at the end
     for clip_states in data.states:
-        assert np.count_nonzero(np.diff(clip_states[:, 6]) > 0) == 1
+        switches = np.diff(clip_states[:, 6])
+        assert np.count_nonzero(switches > 0) == 1 and np.count_nonzero(switches < 0) == 1
+        assert clip_states[0, 6] == 0 and clip_states[-1, 6] == 0
         assert np.abs(actions_from_states(clip_states)[:, :6]).max() < 0.6
 
 

@@ -98,11 +98,85 @@ def run_planner_step(env, subgoal):
     env.execute(actions_from_states(oracle_states(env, subgoal, 16)), render=False)
 
 
-def test_left_is_image_left(paint_env):
-    cam = paint_env.camera
-    centre = np.array([0.4, 0.0, 0.02])
-    left = centre + np.append(0.1 * LEFT, 0.0)
-    assert cam.project(left)[0] < cam.project(centre)[0] - 3
+def test_left_is_image_left(paint_block, paint_env):
+    """A block moved in the LEFT direction moves to smaller image columns (segmentation mask)."""
+    from hip_lite.bullet import p
+
+    paint_env.reset(paint_block.sample_tasks("seen", 1, 0)[0])
+    block = paint_env.graspable_bodies()[0]
+    view, proj = paint_env.camera.matrices()
+
+    def column_at(xy):
+        p.resetBasePositionAndOrientation(block, (*xy, 0.3), (0, 0, 0, 1), physicsClientId=paint_env.client)
+        seg = np.asarray(p.getCameraImage(64, 48, view, proj, renderer=p.ER_TINY_RENDERER,
+                                          physicsClientId=paint_env.client)[4]).reshape(48, 64)
+        return np.argwhere(seg == block)[:, 1].mean()
+
+    centre = np.array([0.4, 0.0])
+    assert column_at(centre + 0.1 * LEFT) < column_at(centre) - 3 < column_at(centre - 0.1 * LEFT) - 6
+
+
+def _place(env, color, xyz):
+    from hip_lite.bullet import p
+
+    body = env.blocks_of(color)[0]
+    p.resetBasePositionAndOrientation(body, xyz, (0, 0, 0, 1), physicsClientId=env.client)
+
+
+def _solved_layout(env, colors, relations, shift=(0.0, 0.0, 0.0)):
+    """Paint every block its final colour and put them where the goal wants them (plus `shift` on C)."""
+    from hip_lite.envs.paint_block import BLOCK, BOX_FLOOR, SLOT
+
+    for body, color in zip(env.graspable_bodies(), colors):
+        env.block_color[body] = color
+    a = np.array([*env.box_xy, BOX_FLOOR + BLOCK / 2])
+    side = {"left of": np.append(LEFT, 0) * SLOT, "right of": -np.append(LEFT, 0) * SLOT}
+    b = a + (np.array([0, 0, BLOCK]) if relations[0] == "on" else side[relations[0]])
+    if relations[1] == "on":
+        c = b + np.array([0, 0, BLOCK])
+    else:
+        ends = [a, b] if relations[0] != "on" else [a]
+        along = [float(x[:2] @ (LEFT if relations[1] == "left of" else -LEFT)) for x in ends]
+        c = ends[int(np.argmax(along))] + side[relations[1]]
+        c[2] = a[2]
+    for color, xyz in zip(colors, (a, b, c + np.array(shift))):
+        _place(env, color, xyz)
+
+
+def test_success_check_accepts_the_goal_and_rejects_near_misses(paint_block, paint_env):
+    for task in paint_block.sample_tasks("seen", 12, 9):
+        paint_env.reset(task)
+        _solved_layout(paint_env, task.colors, task.relations)
+        assert paint_env.success() == 1.0, paint_block.goal_text(task)
+        for shift in [(0.0, 0.03, 0.0), (0.0, -0.03, 0.0), (0.04, 0.0, 0.0), (0.0, 0.0, 0.06)]:
+            _solved_layout(paint_env, task.colors, task.relations, shift)
+            assert paint_env.success() == 0.0, (paint_block.goal_text(task), shift)
+
+
+def test_swapped_relation_is_not_success(paint_block, paint_env):
+    task = next(t for t in paint_block.sample_tasks("seen", 50, 2) if t.relations[0] != "on")
+    paint_env.reset(task)
+    flipped = ("right of" if task.relations[0] == "left of" else "left of", task.relations[1])
+    _solved_layout(paint_env, task.colors, flipped)
+    assert paint_env.success() == 0.0
+
+
+def test_every_proposable_subgoal_is_executable_or_a_clear_error(paint_block, paint_env):
+    for task in paint_block.sample_tasks("unseen", 6, 3):
+        paint_env.reset(task)
+        for subgoal in paint_block.candidate_subgoals(paint_block.goal_text(task)):
+            try:
+                assert len(paint_env.subgoal_waypoints(subgoal)) == 6
+            except ValueError as err:
+                assert "cannot be carried out" in str(err)
+
+
+@pytest.mark.parametrize("subgoal", ["place white block on cyan bowl", "place red block on brown block",
+                                     "place red block in red box", "place red block on red block",
+                                     "place white block in brown box"])
+def test_nonsense_subgoals_are_rejected(paint_block, subgoal):
+    with pytest.raises(ValueError, match="malformed"):
+        paint_block.parse_subgoal(subgoal)
 
 
 def test_observation_is_48x64_uint8(paint_block, paint_env):

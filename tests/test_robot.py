@@ -25,6 +25,24 @@ def test_step_applies_paper_action_semantics(paint_block, paint_env):
     assert s1[6] == action[6]
 
 
+def test_suction_action_grips_when_the_cup_reaches_a_block(paint_block, paint_env):
+    """a_t[6] = 1 turns the vacuum on; it grips as soon as the cup touches a block, and 0 releases."""
+    paint_env.reset(paint_block.sample_tasks("seen", 1, 0)[0])
+    robot = paint_env.robot
+    block = paint_env.graspable_bodies()[0]
+    pos = paint_env.pose(block)
+    above = robot.ik((pos[0], pos[1], 0.12), robot.joint_angles())
+    touch = robot.ik((pos[0], pos[1], pos[2] + 0.021), above)
+    paint_env.step(np.append(above - robot.joint_angles(), 1.0), render=False)
+    assert paint_env.state()[6] == 1.0 and robot.grasped() is None          # vacuum on, out of reach
+    paint_env.step(np.append(touch - robot.joint_angles(), 1.0), render=False)
+    assert robot.grasped() == (block, -1)                                    # touched: gripped
+    paint_env.step(np.append(above - robot.joint_angles(), 1.0), render=False)
+    assert paint_env.pose(block)[2] > pos[2] + 0.05                          # carried up
+    paint_env.step(np.zeros(7), render=False)
+    assert robot.grasped() is None and paint_env.state()[6] == 0.0
+
+
 def test_suction_attaches_only_in_reach_and_releases(paint_block, paint_env):
     paint_env.reset(paint_block.sample_tasks("seen", 1, 0)[0])
     robot = paint_env.robot

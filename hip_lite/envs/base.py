@@ -9,6 +9,7 @@ tip waypoints that achieve it.
 from __future__ import annotations
 
 import abc
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,6 +19,7 @@ from hip_lite.camera import Camera
 from hip_lite.robot import N_JOINTS, XArm6
 
 SPLITS = ("seen", "unseen")
+PURPOSES = ("eval", "train")
 PHYSICS_HZ = 240
 SUBSTEPS = 12            # physics steps per control step (one video frame): 0.05 s of simulated time
 TABLE_COLOR = (0.80, 0.74, 0.62, 1.0)
@@ -65,14 +67,19 @@ class Domain(abc.ABC):
         """Which split a task belongs to."""
         raise NotImplementedError
 
-    def sample_tasks(self, split: str, n: int, seed: int) -> list:
-        """n tasks from `split`, deterministic in (split, seed)."""
+    def sample_tasks(self, split: str, n: int, seed: int, purpose: str = "eval") -> list:
+        """n tasks from `split`, deterministic in (split, seed, purpose).
+
+        `purpose` ("eval" or "train") gives training data its own random stream, so no evaluation
+        seed ever reproduces the exact training tasks (layouts) of the seen split.
+        """
         check_split(split)
-        rng = np.random.default_rng([seed, SPLITS.index(split), 7919])
+        rng = np.random.default_rng([seed, SPLITS.index(split), PURPOSES.index(purpose), 7919])
         return [self.sample_task(rng, split) for _ in range(n)]
 
 
 def check_split(split: str) -> None:
+    """Raise ValueError naming the valid splits unless `split` is one."""
     if split not in SPLITS:
         raise ValueError(f"unknown split {split!r}; valid splits: {', '.join(SPLITS)}")
 
@@ -84,14 +91,14 @@ class TabletopEnv(abc.ABC):
         self.camera = camera
         self.meshes = meshes
         self.client = p.connect(p.DIRECT)
+        self._finalizer = weakref.finalize(self, p.disconnect, self.client)  # no leaked clients
         self.task = None
         self.robot: XArm6 | None = None
 
     # --- lifecycle ---------------------------------------------------------------------------
     def close(self) -> None:
-        if self.client is not None:
-            p.disconnect(self.client)
-            self.client = None
+        """Disconnect the PyBullet client (also done when the env is garbage collected)."""
+        self._finalizer()
 
     def __enter__(self):
         return self
@@ -120,6 +127,7 @@ class TabletopEnv(abc.ABC):
 
     # --- observation and action ----------------------------------------------------------------
     def observe(self) -> np.ndarray:
+        """The current camera image (H, W, 3) uint8."""
         return self.camera.render(self.client)
 
     def state(self) -> np.ndarray:
@@ -144,8 +152,28 @@ class TabletopEnv(abc.ABC):
         frames = [self.step(a, render=render) for a in actions]
         return frames if render else []
 
+    def snapshot(self) -> dict:
+        """Everything needed to come back to this moment (used to imagine a rollout, then undo it)."""
+        return {"bullet": p.saveState(physicsClientId=self.client), "robot": self.robot.snapshot(),
+                "domain": self.domain_state()}
+
+    def restore(self, snap: dict) -> None:
+        """Return to a `snapshot` (each snapshot can be restored once)."""
+        p.restoreState(snap["bullet"], physicsClientId=self.client)
+        p.removeState(snap["bullet"], physicsClientId=self.client)
+        self.robot.restore(snap["robot"])
+        self.restore_domain_state(snap["domain"])
+
+    def domain_state(self):
+        """Domain-specific state that PyBullet does not save (e.g. which blocks are painted)."""
+        return None
+
+    def restore_domain_state(self, state) -> None:
+        """Inverse of `domain_state`."""
+
     # --- helpers for building scenes -----------------------------------------------------------
     def add_box(self, size, position, color, mass: float = 0.1, yaw: float = 0.0) -> int:
+        """A box body (mass 0: static) with the given full size, colour and yaw."""
         half = [s / 2 for s in size]
         c = self.client
         col = p.createCollisionShape(p.GEOM_BOX, halfExtents=half, physicsClientId=c)
@@ -156,6 +184,7 @@ class TabletopEnv(abc.ABC):
         return body
 
     def add_cylinder(self, radius, height, position, color, mass: float = 0.0) -> int:
+        """An upright cylinder body."""
         c = self.client
         col = p.createCollisionShape(p.GEOM_CYLINDER, radius=radius, height=height, physicsClientId=c)
         vis = p.createVisualShape(p.GEOM_CYLINDER, radius=radius, length=height, rgbaColor=color,
@@ -163,9 +192,11 @@ class TabletopEnv(abc.ABC):
         return p.createMultiBody(mass, col, vis, position, physicsClientId=c)
 
     def pose(self, body: int) -> np.ndarray:
+        """A body's base position."""
         return np.array(p.getBasePositionAndOrientation(body, physicsClientId=self.client)[0])
 
     def set_color(self, body: int, color) -> None:
+        """Recolour a body's base visual."""
         p.changeVisualShape(body, -1, rgbaColor=color, physicsClientId=self.client)
 
     # --- what each domain provides ---------------------------------------------------------------

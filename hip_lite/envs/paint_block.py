@@ -61,8 +61,8 @@ def _color_triples_by_split() -> dict[str, frozenset]:
 
 
 COLOR_SPLITS = _color_triples_by_split()
-_GOAL_WORDS = {"in", "brown", "box", "stack", "place", "block", "on", "left", "right", "of", "and", "them"}
-_GOAL_RE = re.compile(r"^in brown box,? (stack|place) (\w+) block (on|left of|right of) (\w+) block "
+_GOAL_WORDS = ("in", "brown", "box", "stack", "place", "block", "on", "left", "right", "of", "and", "them")
+_GOAL_RE = re.compile(r"^in brown box (stack|place) (\w+) block (on|left of|right of) (\w+) block "
                       r"and place (\w+) block (on|left of|right of) them$")
 _SUBGOAL_RE = re.compile(r"^place (\w+) block (in|on|left of|right of) (\w+) (block|bowl|box)$")
 
@@ -81,10 +81,7 @@ class PaintBlock(Domain):
         triples = sorted(sorted(t) for t in COLOR_SPLITS[split])
         colors = tuple(str(c) for c in rng.permutation(triples[rng.integers(len(triples))]))
         relations = (RELATIONS[rng.integers(3)], RELATIONS[rng.integers(3)])
-        needs = (False,) * 3
-        while not any(needs):
-            needs = tuple(bool(b) for b in rng.random(3) < 0.5)
-        return PaintBlockTask(colors, relations, needs, int(rng.integers(2**31)))
+        return PaintBlockTask(colors, relations, _sample_needs_paint(rng), int(rng.integers(2**31)))
 
     def split_of(self, task: PaintBlockTask) -> str:
         return "unseen" if frozenset(task.colors) in COLOR_SPLITS["unseen"] else "seen"
@@ -100,8 +97,9 @@ class PaintBlock(Domain):
         unknown = [w for w in _tokens(text) if w not in _GOAL_WORDS and w not in COLORS]
         if unknown:
             raise ValueError(f"unknown word(s) {', '.join(map(repr, unknown))} in goal; valid colours: "
-                             f"{', '.join(COLORS)}; valid relations: {', '.join(RELATIONS)}")
-        match = _GOAL_RE.match(" ".join(_tokens(text)).replace("box ", "box, ", 1))
+                             f"{', '.join(COLORS)}; valid relations: {', '.join(RELATIONS)}; other words: "
+                             f"{', '.join(_GOAL_WORDS)}")
+        match = _GOAL_RE.match(" ".join(_tokens(text)))
         if not match or (match[1] == "stack") != (match[3] == "on"):
             raise ValueError("goal does not follow the paint-block grammar, e.g. 'in brown box, stack pink "
                              "block on yellow block and place green block right of them' ('stack' goes "
@@ -114,10 +112,7 @@ class PaintBlock(Domain):
     def task_from_goal(self, text: str, seed: int) -> PaintBlockTask:
         colors, relations = self.parse_goal(text)
         rng = np.random.default_rng(seed)
-        needs = (False,) * 3
-        while not any(needs):
-            needs = tuple(bool(b) for b in rng.random(3) < 0.5)
-        return PaintBlockTask(colors, relations, needs, int(rng.integers(2**31)))
+        return PaintBlockTask(colors, relations, _sample_needs_paint(rng), int(rng.integers(2**31)))
 
     def candidate_subgoals(self, goal_text: str) -> list[str]:
         colors, relations = self.parse_goal(goal_text)
@@ -130,9 +125,13 @@ class PaintBlock(Domain):
             raise ValueError(f"malformed paint-block subgoal {text!r}; expected 'place <colour> block "
                              f"in/on/left of/right of <colour> block|bowl' or '... in brown box'")
         color, rel, ref, kind = match.groups()
-        valid = set(COLORS) | {"white"}
-        if color not in valid or (ref not in COLORS and ref != "brown"):
-            raise ValueError(f"unknown colour in subgoal {text!r}; valid colours: {', '.join(COLORS)}")
+        valid = {"bowl": color == "white" and rel == "in" and ref in COLORS,
+                 "box": color in COLORS and rel == "in" and ref == "brown",
+                 "block": color in COLORS and rel != "in" and ref in COLORS and ref != color}[kind]
+        if not valid:
+            raise ValueError(f"malformed paint-block subgoal {text!r}: 'place white block in <colour> bowl', "
+                             f"'place <colour> block in brown box' or 'place <colour> block on/left of/right of "
+                             f"<other colour> block'; colours: {', '.join(COLORS)}")
         return color, rel, ref, kind
 
     def make_env(self, **kwargs) -> "PaintBlockEnv":
@@ -199,6 +198,14 @@ class PaintBlockEnv(TabletopEnv):
                                        rgbaColors=[(*BROWN, 1.0)] * 5, physicsClientId=c)
         self.box = p.createMultiBody(0, cols, vis, (*xy, 0), physicsClientId=c)
 
+    def domain_state(self) -> dict:
+        return dict(self.block_color)
+
+    def restore_domain_state(self, state: dict) -> None:
+        self.block_color = dict(state)
+        for body, color in state.items():
+            self.set_color(body, (*_rgb(color), 1.0))
+
     def graspable_bodies(self) -> list[int]:
         return list(self.block_color)
 
@@ -216,15 +223,16 @@ class PaintBlockEnv(TabletopEnv):
 
     # --- geometry ------------------------------------------------------------------------------
     def blocks_of(self, color: str) -> list[int]:
+        """Bodies of the blocks that currently have `color`."""
         return [b for b, c in self.block_color.items() if c == color]
 
-    def _block(self, color: str) -> np.ndarray | None:
-        bodies = self.blocks_of(color)
+    def resting_blocks(self, color: str) -> list[np.ndarray]:
+        """Positions of the blocks of `color` that the cup is not holding."""
         held = self.robot.grasped()
-        bodies = [b for b in bodies if not (held and held[0] == b)]
-        return self.pose(bodies[0]) if bodies else None
+        return [self.pose(b) for b in self.blocks_of(color) if not (held and held[0] == b)]
 
     def in_box(self, pos: np.ndarray) -> bool:
+        """Whether a block centre lies inside the brown box."""
         half = np.array(BOX_INNER) / 2
         return bool(np.all(np.abs(pos[:2] - self.box_xy) < half) and pos[2] < BOX_WALL_H + 3 * BLOCK)
 
@@ -242,12 +250,13 @@ class PaintBlockEnv(TabletopEnv):
         """Where the centre of the carried block must end up."""
         if ref == "brown":
             return np.array([*self.box_xy, BOX_FLOOR + BLOCK / 2])
-        if ref in COLORS and rel == "in":
-            bowl = next(b for b, c in self.bowls.items() if c == ref)
-            return np.array([*self.pose(bowl)[:2], BOWL_HEIGHT + BLOCK / 2])
-        ref_pos = self._block(ref)
-        if ref_pos is None:
+        if rel == "in":
+            bowls = [b for b, c in self.bowls.items() if c == ref]
+            return np.array([*self.pose(bowls[0])[:2], BOWL_HEIGHT + BLOCK / 2]) if bowls else None
+        refs = self.resting_blocks(ref)
+        if not refs:
             return None
+        ref_pos = refs[0]
         if rel == "on":
             return ref_pos + np.array([0, 0, BLOCK])
         side = LEFT if rel == "left of" else -LEFT
@@ -263,13 +272,11 @@ class PaintBlockEnv(TabletopEnv):
         color, rel, ref, kind = self.domain.parse_subgoal(subgoal)
         if kind == "bowl":
             return bool(self.blocks_of(ref))
-        pos = self._block(color)
-        if pos is None:
-            return False
+        blocks = self.resting_blocks(color)
         if kind == "box":
-            return self.in_box(pos) and np.linalg.norm(pos[:2] - self.box_xy) < TOL_XY
-        ref_pos = self._block(ref)
-        return ref_pos is not None and self.in_box(pos) and self.relation_holds(pos, rel, ref_pos)
+            return any(self.in_box(pos) and np.linalg.norm(pos[:2] - self.box_xy) < TOL_XY for pos in blocks)
+        return any(self.in_box(pos) and self.relation_holds(pos, rel, ref_pos)
+                   for pos in blocks for ref_pos in self.resting_blocks(ref))
 
     def success(self) -> float:
         t = self.task
@@ -290,6 +297,14 @@ class PaintBlockEnv(TabletopEnv):
                 Waypoint((target[0], target[1], HOVER_Z), True),
                 Waypoint((target[0], target[1], target[2] + top + 0.004), False),
                 Waypoint((target[0], target[1], HOVER_Z), False)]
+
+
+def _sample_needs_paint(rng: np.random.Generator) -> tuple[bool, bool, bool]:
+    """Each final colour is missing (a white block + bowl instead) with probability 1/2, at least one."""
+    needs = (False,) * 3
+    while not any(needs):
+        needs = tuple(bool(b) for b in rng.random(3) < 0.5)
+    return needs
 
 
 def _rgb(color: str) -> tuple:

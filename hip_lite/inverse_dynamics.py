@@ -1,0 +1,157 @@
+"""Action planning (paper section 2.3, appendix C.3): inverse dynamics p_psi from single frames.
+
+p_psi predicts the 7-d robot state s_t from one 48x64 frame x_t, trained with MSE on D_inv.
+Actions follow from consecutive predicted states, as in the paper:
+a_t[:6] = s_hat_{t+1}[:6] - s_hat_t[:6] and a_t[6] = s_hat_{t+1}[6].
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, replace
+
+import numpy as np
+import torch
+from torch import nn
+
+from hip_lite.cache import ArtifactCache
+from hip_lite.datasets import OracleDataset, load_dataset
+from hip_lite.encoders import EncoderConfig, load_init, make_encoder
+from hip_lite.robot import N_JOINTS, STATE_DIM, actions_from_states
+from hip_lite.scales import get_scale
+from hip_lite.training import TrainResult, train_resumable
+from hip_lite.weights import load_weights, save_weights
+
+# The cache key's code version. Bump it when a change alters what training produces; an explicit
+# version (not a source hash) keeps hours of checkpointed training valid across unrelated edits.
+CODE_VERSION = "inverse-dynamics-1"
+
+
+@dataclass(frozen=True)
+class InverseDynamicsConfig:
+    env: str = "paint-block"
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    train_tasks: int = 1000      # seen-split tasks whose oracle clips form D_inv
+    steps: int = 6000
+    batch_size: int = 128
+    lr: float = 3e-4
+    weight_decay: float = 0.01
+    seed: int = 0
+    init_from: str | None = None  # released-weights name of a pretrained encoder (the VC-1 proxy hook)
+
+
+def inverse_dynamics_config(env: str, encoder: str, scale: str) -> InverseDynamicsConfig:
+    """The `ci` or `full` preset: full trains ~10 epochs of 1000 tasks' frames; ci a few minutes' worth."""
+    base = InverseDynamicsConfig(env=env, encoder=EncoderConfig(kind=encoder))
+    if get_scale(scale).name == "full":
+        return base
+    return replace(base, train_tasks=get_scale(scale).train_tasks, steps=150, batch_size=64)
+
+
+def weights_name(env: str, encoder: str) -> str:
+    return f"inverse_dynamics-{env}-{encoder}"
+
+
+class InverseDynamics(nn.Module):
+    """Encoder + linear head; predicts the state standardised by the training set's mean and std."""
+
+    def __init__(self, cfg: InverseDynamicsConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.encoder = make_encoder(cfg.encoder)
+        self.head = nn.Linear(cfg.encoder.feature_dim, STATE_DIM)
+        self.register_buffer("state_mean", torch.zeros(STATE_DIM))
+        self.register_buffer("state_std", torch.ones(STATE_DIM))
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        """uint8 (B,H,W,3) -> standardised state predictions (B,7)."""
+        return self.head(self.encoder(images))
+
+    @torch.no_grad()
+    def predict_states(self, frames: np.ndarray, batch: int = 256) -> np.ndarray:
+        """s_hat_t for each frame (T,H,W,3) -> (T,7) in robot units; suction clipped to [0, 1]."""
+        self.eval()
+        out = [self(torch.from_numpy(np.ascontiguousarray(frames[i:i + batch])))
+               for i in range(0, len(frames), batch)]
+        states = (torch.cat(out) * self.state_std + self.state_mean).numpy().astype(np.float64)
+        states[:, N_JOINTS] = states[:, N_JOINTS].clip(0.0, 1.0)
+        return states
+
+    def predict_actions(self, frames: np.ndarray) -> np.ndarray:
+        """The paper's actions from consecutive predicted states; suction thresholded at 0.5."""
+        actions = actions_from_states(self.predict_states(frames))
+        actions[:, N_JOINTS] = (actions[:, N_JOINTS] > 0.5).astype(float)
+        return actions
+
+
+def _build(cfg: InverseDynamicsConfig, states: np.ndarray) -> InverseDynamics:
+    torch.manual_seed(cfg.seed)
+    model = InverseDynamics(cfg)
+    model.state_mean.copy_(torch.from_numpy(states.mean(0)).float())
+    model.state_std.copy_(torch.from_numpy(states.std(0) + 1e-3).float())
+    if cfg.init_from:
+        load_init(model.encoder, {k.removeprefix("encoder."): v for k, v in load_weights(cfg.init_from, None).items()})
+    return model
+
+
+def train_inverse_dynamics(cfg: InverseDynamicsConfig, minutes: float | None = None, workers: int = 1,
+                           cache: ArtifactCache | None = None) -> TrainResult:
+    """Train (or resume, or load from the cache) p_psi on D_inv of `cfg.train_tasks` seen tasks."""
+    frames, states = load_dataset(cfg.env, cfg.train_tasks, workers=workers, cache=cache).inverse_dynamics()
+    model = _build(cfg, states)
+    frames_t = torch.from_numpy(frames)
+    target = (torch.from_numpy(states).float() - model.state_mean) / model.state_std
+
+    def loss_fn(net, rng):
+        idx = torch.from_numpy(rng.integers(0, len(frames_t), cfg.batch_size))
+        return nn.functional.mse_loss(net(frames_t[idx]), target[idx])
+
+    return train_resumable("inverse_dynamics", asdict(cfg), CODE_VERSION, model, loss_fn, cfg.steps,
+                           cfg.lr, cfg.weight_decay, cfg.seed, minutes, cache)
+
+
+def retrain_command(env: str, encoder: str) -> str:
+    return f"python -m hip_lite train inverse-dynamics-{encoder} --env {env} --scale full --release"
+
+
+def release(result: TrainResult) -> None:
+    """Write a trained full-scale model to hip_lite/weights/ (fp16), its loss curve in the metadata."""
+    cfg = result.model.cfg
+    every = max(1, len(result.log.steps) // 200)
+    smooth = result.log.smoothed(50)
+    offset = len(result.log.steps) - len(smooth)  # a running mean is shorter by window - 1
+    curve = {"steps": result.log.steps[offset::every], "loss": [round(float(x), 5) for x in smooth[::every]],
+             "seconds": [round(x, 1) for x in result.log.seconds[offset::every]]}
+    save_weights(weights_name(cfg.env, cfg.encoder.kind), result.model.state_dict(), asdict(cfg),
+                 retrain_command=retrain_command(cfg.env, cfg.encoder.kind), training_curve=curve,
+                 training_seconds=round(result.log.seconds[-1], 1))
+
+
+def load_released(env: str, encoder: str) -> InverseDynamics:
+    """The released full-scale p_psi for `env` with `encoder` (verified against the full preset)."""
+    cfg = inverse_dynamics_config(env, encoder, "full")
+    model = InverseDynamics(cfg)
+    model.load_state_dict(load_weights(weights_name(env, encoder), asdict(cfg), retrain_command(env, encoder)))
+    return model.eval()
+
+
+def state_errors(model: InverseDynamics, data: OracleDataset, train_mean: np.ndarray | None = None) -> dict:
+    """State and action MSE of p_psi on held-out trajectories, beside predicting the mean state."""
+    true = data.states.astype(np.float64)                      # (N, T, 7)
+    pred = np.stack([model.predict_states(clip) for clip in data.frames])
+    mean = model.state_mean.numpy() if train_mean is None else train_mean
+    true_actions = np.stack([actions_from_states(s) for s in true])
+    pred_actions = np.stack([actions_from_states(s) for s in pred])
+    per_dim = ((pred - true) ** 2).mean(axis=(0, 1))
+    return {"state_mse": float(per_dim.mean()), "state_mse_per_dim": per_dim.tolist(),
+            "action_mse": float(((pred_actions - true_actions) ** 2).mean()),
+            "suction_accuracy": float(((pred[..., N_JOINTS] > 0.5) == (true[..., N_JOINTS] > 0.5)).mean()),
+            "mean_state_mse": float(((mean - true) ** 2).mean()),
+            "trajectories": len(true)}
+
+
+def worst_frames(model: InverseDynamics, data: OracleDataset, k: int = 4) -> list[dict]:
+    """The k held-out frames whose predicted joint angles are furthest from the truth."""
+    frames, states = data.inverse_dynamics()
+    pred = model.predict_states(frames)
+    err = np.abs(pred[:, :N_JOINTS] - states[:, :N_JOINTS]).max(axis=1)
+    return [{"frame": frames[i], "true": states[i], "pred": pred[i], "max_joint_error": float(err[i])}
+            for i in np.argsort(-err)[:k]]

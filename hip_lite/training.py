@@ -1,0 +1,105 @@
+"""A resumable training loop: checkpoints into the artifact cache, continues where the last run stopped.
+
+Hours of CPU training can so be spread over several runs (`python -m hip_lite train ... --minutes N`).
+Batches are drawn from an RNG seeded by (seed, step), so a resumed run sees exactly the batches
+an uninterrupted one would have.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from hip_lite.cache import ArtifactCache
+from hip_lite.parallel import progress_enabled
+
+CHECKPOINT_EVERY_S = 120.0
+
+
+@dataclass
+class TrainLog:
+    steps: list[int] = field(default_factory=list)
+    losses: list[float] = field(default_factory=list)
+    seconds: list[float] = field(default_factory=list)   # cumulative training wall time
+
+    def append(self, step: int, loss: float, seconds: float) -> None:
+        self.steps.append(step)
+        self.losses.append(loss)
+        self.seconds.append(seconds)
+
+    def smoothed(self, window: int = 20) -> np.ndarray:
+        """Running mean of the loss, for plots and 'did it fall' checks."""
+        losses = np.asarray(self.losses)
+        kernel = np.ones(min(window, len(losses))) / min(window, len(losses))
+        return np.convolve(losses, kernel, mode="valid")
+
+
+@dataclass
+class TrainResult:
+    model: torch.nn.Module
+    log: TrainLog
+    done: bool       # False when --minutes ran out first; rerun to continue
+
+
+def lr_at(step: int, steps: int, lr: float, warmup: int = 100) -> float:
+    """Linear warm-up, then cosine decay to 10% of `lr`."""
+    if step < warmup:
+        return lr * (step + 1) / warmup
+    progress = (step - warmup) / max(1, steps - warmup)
+    return lr * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0))))
+
+
+def train_resumable(name: str, config: Any, code_version: str, model: torch.nn.Module,
+                    loss_fn: Callable[[torch.nn.Module, np.random.Generator], torch.Tensor],
+                    steps: int, lr: float, weight_decay: float = 0.01, seed: int = 0,
+                    minutes: float | None = None, cache: ArtifactCache | None = None) -> TrainResult:
+    """Train `model` for `steps` AdamW steps of `loss_fn(model, rng)`, resuming from the cache."""
+    cache = cache or ArtifactCache()
+    final = cache.load(name, config, code_version)
+    if final is not None:
+        model.load_state_dict(final["model"])
+        return TrainResult(model, final["log"], True)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay)
+    ckpt = cache.load(name + ".checkpoint", config, code_version)
+    start_step, log = 0, TrainLog()
+    if ckpt is not None:
+        model.load_state_dict(ckpt["model"])
+        optimizer.load_state_dict(ckpt["optimizer"])
+        start_step, log = ckpt["step"], ckpt["log"]
+
+    def save_checkpoint(step: int) -> None:
+        cache.save(name + ".checkpoint", config, code_version,
+                   {"model": model.state_dict(), "optimizer": optimizer.state_dict(), "step": step, "log": log})
+
+    began, last_save = time.time(), time.time()
+    offset = log.seconds[-1] if log.seconds else 0.0
+    model.train()
+    bar = tqdm(range(start_step, steps), initial=start_step, total=steps, desc=name,
+               disable=not progress_enabled(), leave=False)
+    step = start_step
+    for step in bar:
+        for group in optimizer.param_groups:
+            group["lr"] = lr_at(step, steps, lr)
+        loss = loss_fn(model, np.random.default_rng([seed, step]))
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        optimizer.step()
+        log.append(step, loss.item(), offset + time.time() - began)
+        if step % 20 == 0:
+            bar.set_postfix(loss=f"{np.mean(log.losses[-20:]):.4f}")
+        if time.time() - last_save > CHECKPOINT_EVERY_S:
+            save_checkpoint(step + 1)
+            last_save = time.time()
+        if minutes is not None and time.time() - began > 60 * minutes and step + 1 < steps:
+            save_checkpoint(step + 1)
+            model.eval()
+            return TrainResult(model, log, False)
+    model.eval()
+    cache.save(name, config, code_version, {"model": model.state_dict(), "log": log})
+    return TrainResult(model, log, True)

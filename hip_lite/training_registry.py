@@ -1,0 +1,31 @@
+"""What `python -m hip_lite train MODEL` can train, by name."""
+from __future__ import annotations
+
+from hip_lite.scales import get_scale
+from hip_lite.training import TrainResult
+
+
+def _inverse_dynamics(encoder: str):
+    def train(env: str, scale: str, minutes: float | None, workers: int, release: bool) -> TrainResult:
+        from hip_lite import inverse_dynamics as inv
+
+        result = inv.train_inverse_dynamics(inv.inverse_dynamics_config(env, encoder, scale), minutes, workers)
+        if release and result.done and get_scale(scale).name == "full":
+            inv.release(result)
+        return result
+    return train
+
+
+TRAINABLE = {
+    "inverse-dynamics-resnet": _inverse_dynamics("resnet"),
+    "inverse-dynamics-vit": _inverse_dynamics("vit"),
+}
+
+
+def train_model(name: str, env: str, scale: str, minutes: float | None = None, workers: int = 1,
+                release: bool = False) -> TrainResult:
+    """Train model `name`; raises ValueError listing the trainable models."""
+    if name not in TRAINABLE:
+        raise ValueError(f"unknown model {name!r}; trainable models: {', '.join(TRAINABLE)}")
+    get_scale(scale)
+    return TRAINABLE[name](env, scale, minutes, workers, release)

@@ -1,0 +1,68 @@
+import numpy as np
+import pytest
+import torch
+
+from hip_lite.cache import ArtifactCache
+from hip_lite.encoders import EncoderConfig, make_encoder
+from hip_lite.inverse_dynamics import (InverseDynamics, inverse_dynamics_config, state_errors,
+                                       train_inverse_dynamics)
+from hip_lite.oracle import oracle_states
+from hip_lite.planners import make_planner
+from hip_lite.robot import actions_from_states
+from hip_lite.weights import WeightsError
+
+
+@pytest.mark.parametrize("kind", ["resnet", "vit"])
+def test_encoders_map_images_to_features(kind):
+    encoder = make_encoder(EncoderConfig(kind=kind, width=8, depth=2, feature_dim=32))
+    out = encoder(torch.randint(0, 255, (5, 48, 64, 3), dtype=torch.uint8))
+    assert out.shape == (5, 32) and torch.isfinite(out).all()
+
+
+def test_unknown_encoder():
+    with pytest.raises(ValueError, match="valid encoders: resnet, vit"):
+        make_encoder(EncoderConfig(kind="mlp"))
+
+
+def test_predicted_states_and_actions_have_paper_shapes():
+    model = InverseDynamics(inverse_dynamics_config("paint-block", "resnet", "ci"))
+    frames = np.random.default_rng(0).integers(0, 255, (16, 48, 64, 3), dtype=np.uint8)
+    states, actions = model.predict_states(frames), model.predict_actions(frames)
+    assert states.shape == (16, 7) and actions.shape == (15, 7)
+    assert set(np.unique(actions[:, 6])) <= {0.0, 1.0} and (0 <= states[:, 6]).all() and (states[:, 6] <= 1).all()
+
+
+def test_short_training_beats_the_mean_state_and_resumes(tmp_path):
+    cache = ArtifactCache(tmp_path)
+    cfg = inverse_dynamics_config("paint-block", "resnet", "ci")
+    from dataclasses import replace
+
+    cfg = replace(cfg, train_tasks=2, steps=60, batch_size=32)
+    partial = train_inverse_dynamics(cfg, minutes=0.0, cache=cache)     # stops after one step, checkpointed
+    assert not partial.done and len(partial.log.steps) == 1
+    result = train_inverse_dynamics(cfg, cache=cache)                   # resumes from the checkpoint
+    assert result.done and result.log.steps[0] == 0 and result.log.steps[-1] == 59
+    assert result.log.smoothed(10)[-1] < 0.7 * result.log.smoothed(10)[0]
+    from hip_lite.datasets import load_dataset
+
+    errors = state_errors(result.model, load_dataset("paint-block", 2, cache=cache))
+    assert errors["state_mse"] < errors["mean_state_mse"]
+
+
+def test_snapshot_restore_replays_identically(paint_block, paint_env):
+    obs0 = paint_env.reset(paint_block.sample_tasks("unseen", 1, 0)[0])
+    subgoal = paint_env.next_subgoal()
+    actions = actions_from_states(oracle_states(paint_env, subgoal, 16))
+    snap = paint_env.snapshot()
+    first = paint_env.execute(actions)
+    assert paint_env.subgoal_done(subgoal)
+    paint_env.restore(snap)
+    assert np.array_equal(paint_env.observe(), obs0) and not paint_env.subgoal_done(subgoal)
+    second = paint_env.execute(actions)
+    assert all(np.array_equal(a, b) for a, b in zip(first, second))
+
+
+def test_replay_planner_without_weights_names_the_training_command(monkeypatch, tmp_path):
+    monkeypatch.setenv("HIP_LITE_WEIGHTS", str(tmp_path))
+    with pytest.raises(WeightsError, match="no released weights.*python -m hip_lite train inverse-dynamics-resnet"):
+        make_planner("replay-resnet", "paint-block")

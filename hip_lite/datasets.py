@@ -19,10 +19,10 @@ from hip_lite.cache import ArtifactCache, source_hash
 from hip_lite.envs import get_domain
 from hip_lite.episodes import run_episode
 from hip_lite.parallel import chunks, parallel_map
-from hip_lite.planners import OraclePlanner
+from hip_lite.planners.oracle import OraclePlanner
 from hip_lite.scales import FRAMES_PER_SUBGOAL
 
-CODE = ("envs", "robot.py", "camera.py", "oracle.py", "episodes.py", "planners.py", "datasets.py")
+CODE = ("envs", "robot.py", "camera.py", "oracle.py", "episodes.py", "planners/base.py", "planners/oracle.py", "datasets.py")
 
 
 @dataclass(frozen=True)
@@ -48,6 +48,13 @@ class OracleDataset:
 
     def __len__(self) -> int:
         return len(self.subgoals)
+
+    def head(self, n: int) -> "OracleDataset":
+        """The first n subgoal clips (e.g. the paper's 100 held-out trajectories)."""
+        if n > len(self):
+            raise ValueError(f"asked for {n} clips, the dataset has {len(self)}; generate more tasks")
+        return OracleDataset(self.config, self.frames[:n], self.states[:n], self.subgoals[:n], self.goals[:n],
+                             self.task_index[:n], self.candidates[:n], self.labels[:n], self.seconds)
 
     def classify(self):
         """D_classify: (x_{i,1} (N,H,W,3), goals, candidates (N,M), labels (N,))."""

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hip_lite.envs.base import Domain, TabletopEnv
-from hip_lite.planners import Planner
+from hip_lite.planners.base import Planner
 from hip_lite.timing import Timer
 
 

@@ -95,7 +95,8 @@ def _build(cfg: InverseDynamicsConfig, states: np.ndarray) -> InverseDynamics:
 def train_inverse_dynamics(cfg: InverseDynamicsConfig, minutes: float | None = None, workers: int = 1,
                            cache: ArtifactCache | None = None) -> TrainResult:
     """Train (or resume, or load from the cache) p_psi on D_inv of `cfg.train_tasks` seen tasks."""
-    frames, states = load_dataset(cfg.env, cfg.train_tasks, workers=workers, cache=cache).inverse_dynamics()
+    frames, states = load_dataset(cfg.env, cfg.train_tasks, seed=cfg.seed, workers=workers,
+                                  cache=cache).inverse_dynamics()
     model = _build(cfg, states)
     frames_t = torch.from_numpy(frames)
     target = (torch.from_numpy(states).float() - model.state_mean) / model.state_std
@@ -122,6 +123,7 @@ def release(result: TrainResult) -> None:
              "seconds": [round(x, 1) for x in result.log.seconds[offset::every]]}
     save_weights(weights_name(cfg.env, cfg.encoder.kind), result.model.state_dict(), asdict(cfg),
                  retrain_command=retrain_command(cfg.env, cfg.encoder.kind), training_curve=curve,
+                 full_precision=("state_mean", "state_std"),
                  training_seconds=round(result.log.seconds[-1], 1))
 
 

@@ -22,8 +22,18 @@ def parallel_map(fn: Callable[[X], Y], items: Iterable[X], workers: int = 1, des
     bar = dict(total=len(items), desc=desc, disable=not progress_enabled() or not desc, leave=False)
     if workers <= 1 or len(items) <= 1:
         return [fn(x) for x in tqdm(items, **bar)]
-    with mp.get_context("spawn").Pool(min(workers, len(items))) as pool:
+    with mp.get_context("spawn").Pool(min(workers, len(items)), initializer=_one_thread_each) as pool:
         return list(tqdm(pool.imap(fn, items), **bar))
+
+
+def _one_thread_each() -> None:
+    """Workers share the cores: several multi-threaded torch processes on 2 cores spin-wait badly."""
+    os.environ["OMP_NUM_THREADS"] = "1"
+    try:
+        import torch
+    except ImportError:
+        return
+    torch.set_num_threads(1)
 
 
 def chunks(items: list, n: int) -> list[list]:

@@ -1,6 +1,7 @@
 """A resumable training loop: checkpoints into the artifact cache, continues where the last run stopped.
 
-Hours of CPU training can so be spread over several runs (`python -m hip_lite train ... --minutes N`).
+Hours of CPU training can so be spread over several runs (`python -m hip_lite train ... --minutes N`;
+the minutes count training steps only, not the dataset generation that may precede them).
 Batches are drawn from an RNG seeded by (seed, step), so a resumed run sees exactly the batches
 an uninterrupted one would have.
 """
@@ -63,7 +64,7 @@ def train_resumable(name: str, config: Any, code_version: str, model: torch.nn.M
     final = cache.load(name, config, code_version)
     if final is not None:
         model.load_state_dict(final["model"])
-        return TrainResult(model, final["log"], True)
+        return TrainResult(model.eval(), final["log"], True)
     optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay)
     ckpt = cache.load(name + ".checkpoint", config, code_version)
     start_step, log = 0, TrainLog()

@@ -16,7 +16,29 @@ def _inverse_dynamics(encoder: str):
     return train
 
 
+def _language_model(env: str, scale: str, minutes: float | None, workers: int, release: bool) -> TrainResult:
+    from hip_lite import language
+
+    result = language.train_language_model(language.language_model_config(scale), minutes)
+    if release and result.done and get_scale(scale).name == "full":
+        language.release(result)
+    return result
+
+
+def _subgoal_classifier(env: str, scale: str, minutes: float | None, workers: int, release: bool) -> TrainResult:
+    from hip_lite import language, task_planning
+
+    lm = language.load_released() if get_scale(scale).name == "full" else \
+        language.train_language_model(language.language_model_config(scale)).model
+    result = task_planning.train_classifier(task_planning.classifier_config(env, scale), lm, minutes, workers)
+    if release and result.done and get_scale(scale).name == "full":
+        task_planning.release(result, lm)
+    return result
+
+
 TRAINABLE = {
+    "language-model": _language_model,          # text only; the same LM serves every domain
+    "subgoal-classifier": _subgoal_classifier,
     "inverse-dynamics-resnet": _inverse_dynamics("resnet"),
     "inverse-dynamics-vit": _inverse_dynamics("vit"),
 }

@@ -37,12 +37,19 @@ def _config_dict(config: Any) -> dict:
 
 
 def save_weights(name: str, state_dict: dict, config: Any, retrain_command: str,
-                 half: bool = True, **fields) -> Path:
-    """Release `state_dict` as `<name>.pt` (+ `<name>.json`); floating tensors stored fp16 if `half`."""
+                 half: bool = True, full_precision: tuple[str, ...] = (), **fields) -> Path:
+    """Release `state_dict` as `<name>.pt` (+ `<name>.json`).
+
+    Floating tensors are stored fp16 if `half`, except those named in `full_precision` (e.g.
+    normalisation statistics, where fp16 rounding would shift every prediction).
+    """
     import torch
 
-    tensors = {k: (v.detach().cpu().half() if half and v.is_floating_point() else v.detach().cpu())
-               for k, v in state_dict.items()}
+    def stored(key, v):
+        v = v.detach().cpu()
+        return v.half() if half and v.is_floating_point() and key not in full_precision else v
+
+    tensors = {k: stored(k, v) for k, v in state_dict.items()}
     buffer = io.BytesIO()
     torch.save(tensors, buffer)
     payload = buffer.getvalue()

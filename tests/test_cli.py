@@ -32,6 +32,8 @@ def test_evaluate_oracle_json():
     (["evaluate", "--env", "paint-block", "--planner", "oracle", "--scale", "huge"], "unknown scale"),
     (["demo", "--env", "paint-block", "--goal", "make tea"], "unknown word"),
     (["reproduce", "--only", "99"], "no notebook matches"),
+    (["train", "world-model", "--env", "paint-block"], "unknown model"),
+    (["evaluate", "--env", "paint-block", "--planner", "oracle", "--seed", "-1"], "non-negative"),
     (["fly"], "invalid choice"),
 ])
 def test_bad_input_is_one_line_without_traceback(args, needle):

@@ -49,17 +49,36 @@ def test_short_training_beats_the_mean_state_and_resumes(tmp_path):
     assert errors["state_mse"] < errors["mean_state_mse"]
 
 
-def test_snapshot_restore_replays_identically(paint_block, paint_env):
-    obs0 = paint_env.reset(paint_block.sample_tasks("unseen", 1, 0)[0])
+def test_resumed_training_equals_uninterrupted_training(tmp_path):
+    from dataclasses import replace
+
+    cfg = replace(inverse_dynamics_config("paint-block", "resnet", "ci"), train_tasks=1, steps=6, batch_size=8,
+                  encoder=EncoderConfig(width=8, depth=2, feature_dim=16))
+    straight = train_inverse_dynamics(cfg, cache=ArtifactCache(tmp_path / "a"))
+    cache = ArtifactCache(tmp_path / "b")
+    assert not train_inverse_dynamics(cfg, minutes=0.0, cache=cache).done
+    resumed = train_inverse_dynamics(cfg, cache=cache)
+    assert resumed.log.losses == straight.log.losses
+    for key, value in straight.model.state_dict().items():
+        assert torch.equal(value, resumed.model.state_dict()[key]), key
+
+
+@pytest.mark.parametrize("cut", [0, 9])   # before the subgoal, and mid-grasp (the block held)
+def test_snapshot_restore_replays_identically(paint_block, paint_env, cut):
+    task = next(t for t in paint_block.sample_tasks("unseen", 20, 0) if t.needs_paint[0])
+    paint_env.reset(task)
     subgoal = paint_env.next_subgoal()
+    assert subgoal.startswith("place white block")           # painting changes colours: restore must undo
     actions = actions_from_states(oracle_states(paint_env, subgoal, 16))
-    snap = paint_env.snapshot()
-    first = paint_env.execute(actions)
+    paint_env.execute(actions[:cut])
+    assert (paint_env.robot.grasped() is not None) == (cut == 9)
+    obs0, snap = paint_env.observe(), paint_env.snapshot()
+    first = paint_env.execute(actions[cut:])
     assert paint_env.subgoal_done(subgoal)
     paint_env.restore(snap)
     assert np.array_equal(paint_env.observe(), obs0) and not paint_env.subgoal_done(subgoal)
-    second = paint_env.execute(actions)
-    assert all(np.array_equal(a, b) for a, b in zip(first, second))
+    second = paint_env.execute(actions[cut:])
+    assert all(np.array_equal(a, b) for a, b in zip(first, second)) and paint_env.subgoal_done(subgoal)
 
 
 def test_replay_planner_without_weights_names_the_training_command(monkeypatch, tmp_path):

@@ -43,23 +43,6 @@ def test_suction_action_grips_when_the_cup_reaches_a_block(paint_block, paint_en
     assert robot.grasped() is None and paint_env.state()[6] == 0.0
 
 
-def test_suction_attaches_only_in_reach_and_releases(paint_block, paint_env):
-    paint_env.reset(paint_block.sample_tasks("seen", 1, 0)[0])
-    robot = paint_env.robot
-    block = paint_env.graspable_bodies()[0]
-    pos = paint_env.pose(block)
-    q = robot.ik((pos[0], pos[1], 0.15), robot.joint_angles())
-    robot.set_joint_angles(q)
-    robot.set_suction(True, [block])
-    assert robot.suction_on and robot.grasped() is None  # 11 cm above: sucks air
-    robot.set_suction(False, [block])
-    robot.set_joint_angles(robot.ik((pos[0], pos[1], pos[2] + 0.022), q))
-    robot.set_suction(True, [block])
-    assert robot.grasped() == (block, -1)
-    robot.set_suction(False, [block])
-    assert robot.grasped() is None and not robot.suction_on
-
-
 @pytest.mark.parametrize("seed", [0, 1])
 def test_primitive_arm_has_the_mesh_arm_kinematics(seed):
     """The primitive URDF only changes visuals: link6 poses agree with the original for random q."""

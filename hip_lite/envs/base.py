@@ -63,6 +63,10 @@ class Domain(abc.ABC):
     def make_env(self, **kwargs) -> "TabletopEnv":
         """A fresh environment for this domain."""
 
+    @abc.abstractmethod
+    def plan_of(self, task) -> list[str]:
+        """The task's full subgoal sequence, from the task alone (text; no simulator needed)."""
+
     def split_of(self, task) -> str:
         """Which split a task belongs to."""
         raise NotImplementedError
@@ -87,7 +91,8 @@ def check_split(split: str) -> None:
 class TabletopEnv(abc.ABC):
     """One PyBullet world (`p.DIRECT`): table, xArm6 with suction, a fixed camera, a task's objects."""
 
-    def __init__(self, camera: Camera = Camera(), meshes: bool = False):
+    def __init__(self, domain: Domain, camera: Camera = Camera(), meshes: bool = False):
+        self.domain = domain
         self.camera = camera
         self.meshes = meshes
         self.client = p.connect(p.DIRECT)
@@ -215,9 +220,9 @@ class TabletopEnv(abc.ABC):
     def success(self) -> float:
         """1.0 if the goal holds (kitchen-tasks: fraction of subtasks done)."""
 
-    @abc.abstractmethod
     def plan(self) -> list[str]:
-        """The task's full subgoal sequence (what an oracle task planner would say)."""
+        """The current task's full subgoal sequence (what an oracle task planner would say)."""
+        return self.domain.plan_of(self.task)
 
     @abc.abstractmethod
     def subgoal_done(self, subgoal: str) -> bool:

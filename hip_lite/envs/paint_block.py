@@ -83,6 +83,10 @@ class PaintBlock(Domain):
         relations = (RELATIONS[rng.integers(3)], RELATIONS[rng.integers(3)])
         return PaintBlockTask(colors, relations, _sample_needs_paint(rng), int(rng.integers(2**31)))
 
+    def plan_of(self, task: PaintBlockTask) -> list[str]:
+        paint = [f"place white block in {c} bowl" for c, need in zip(task.colors, task.needs_paint) if need]
+        return paint + placement_subgoals(task.colors, task.relations)
+
     def split_of(self, task: PaintBlockTask) -> str:
         return "unseen" if frozenset(task.colors) in COLOR_SPLITS["unseen"] else "seen"
 
@@ -152,9 +156,7 @@ def placement_subgoals(colors, relations) -> list[str]:
 
 
 class PaintBlockEnv(TabletopEnv):
-    def __init__(self, domain: PaintBlock, **kwargs):
-        super().__init__(**kwargs)
-        self.domain = domain
+    domain: PaintBlock
 
     # --- scene ---------------------------------------------------------------------------------
     def build_scene(self, task: PaintBlockTask) -> None:
@@ -263,11 +265,6 @@ class PaintBlockEnv(TabletopEnv):
         return np.array([*(ref_pos[:2] + SLOT * side), BOX_FLOOR + BLOCK / 2])
 
     # --- task logic ----------------------------------------------------------------------------
-    def plan(self) -> list[str]:
-        t = self.task
-        paint = [f"place white block in {c} bowl" for c, need in zip(t.colors, t.needs_paint) if need]
-        return paint + placement_subgoals(t.colors, t.relations)
-
     def subgoal_done(self, subgoal: str) -> bool:
         color, rel, ref, kind = self.domain.parse_subgoal(subgoal)
         if kind == "bowl":

@@ -1,0 +1,219 @@
+"""The language level's stand-in for GPT-3.5 and Flan-T5: a small causal transformer LM, trained on text only.
+
+The LM models p_LLM(w | g): it reads a goal and writes one subgoal. It is trained on (goal,
+subgoal) pairs from the plans of train tasks of every domain, and never sees an observation, so
+(like the paper's few-shot-prompted GPT-3.5) it proposes subgoals that may be done already or
+infeasible in the current scene; grounding them is the classifier's job.
+
+Word-level, because the goal and subgoal language is a small closed vocabulary: a sample is then
+a sequence of real words, sequences are short (~30 tokens), and the model stays tiny. Any other
+model can propose subgoals through the `SubgoalProposer` interface.
+"""
+from __future__ import annotations
+
+import abc
+from dataclasses import asdict, dataclass, replace
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from hip_lite.cache import ArtifactCache
+from hip_lite.envs import DOMAINS
+from hip_lite.scales import get_scale
+from hip_lite.training import TrainResult, train_resumable
+from hip_lite.weights import load_weights, save_weights
+
+PAD, BOS, SEP, EOS = "<pad>", "<bos>", "<sep>", "<eos>"
+CODE_VERSION = "language-model-1"
+
+
+def words(text: str) -> list[str]:
+    """The word tokens of a goal or subgoal (commas dropped)."""
+    return text.lower().replace(",", " ").split()
+
+
+@dataclass(frozen=True)
+class LanguageModelConfig:
+    train_tasks: int = 2000       # train tasks per domain whose plans form the corpus
+    dim: int = 128
+    layers: int = 3
+    heads: int = 4
+    context: int = 40
+    steps: int = 2000
+    batch_size: int = 64
+    lr: float = 1e-3
+    seed: int = 0
+
+
+def language_model_config(scale: str) -> LanguageModelConfig:
+    """`full`: 2000 tasks per domain, 2000 steps; `ci`: a quick run on a small corpus."""
+    full = LanguageModelConfig()
+    return full if get_scale(scale).name == "full" else replace(full, train_tasks=64, steps=200)
+
+
+def corpus(train_tasks: int, seed: int = 0) -> list[tuple[str, str]]:
+    """(goal, subgoal) pairs from the plans of `train_tasks` seen tasks of every domain (text only)."""
+    return [(domain.goal_text(task), w) for domain in DOMAINS.values()
+            for task in domain.sample_tasks("seen", train_tasks, seed, purpose="train") for w in domain.plan_of(task)]
+
+
+class Vocabulary:
+    """Word <-> id, with the special tokens first."""
+
+    def __init__(self, itos: list[str]):
+        self.itos = list(itos)
+        self.stoi = {w: i for i, w in enumerate(self.itos)}
+
+    @classmethod
+    def from_texts(cls, texts: list[str]) -> "Vocabulary":
+        return cls([PAD, BOS, SEP, EOS] + sorted({w for t in texts for w in words(t)}))
+
+    def __len__(self) -> int:
+        return len(self.itos)
+
+    def encode(self, text: str) -> list[int]:
+        """Word ids; raises ValueError naming words outside the vocabulary."""
+        unknown = [w for w in words(text) if w not in self.stoi]
+        if unknown:
+            raise ValueError(f"word(s) {', '.join(map(repr, unknown))} are not in the language model's vocabulary")
+        return [self.stoi[w] for w in words(text)]
+
+    def decode(self, ids) -> str:
+        """Words up to the first <eos>; a stray special token stays visible, so the text is malformed."""
+        out = []
+        for i in ids:
+            if self.itos[i] in (EOS, PAD):
+                break
+            out.append(self.itos[i])
+        return " ".join(out)
+
+
+class LanguageModel(nn.Module):
+    """A small GPT: token + position embeddings, causal transformer blocks, tied output layer."""
+
+    def __init__(self, cfg: LanguageModelConfig, vocab: Vocabulary):
+        super().__init__()
+        self.cfg, self.vocab = cfg, vocab
+        self.tok = nn.Embedding(len(vocab), cfg.dim)
+        nn.init.normal_(self.tok.weight, std=0.02)  # small, since the output layer reuses these weights
+        self.pos = nn.Parameter(torch.randn(cfg.context, cfg.dim) * 0.02)
+        layer = nn.TransformerEncoderLayer(cfg.dim, cfg.heads, 4 * cfg.dim, dropout=0.0, activation="gelu",
+                                           batch_first=True, norm_first=True)
+        self.blocks = nn.TransformerEncoder(layer, cfg.layers, enable_nested_tensor=False)
+        self.norm = nn.LayerNorm(cfg.dim)
+
+    def hidden(self, ids: torch.Tensor) -> torch.Tensor:
+        """(B, L) token ids -> (B, L, dim) causal hidden states."""
+        L = ids.shape[1]
+        mask = torch.triu(torch.full((L, L), float("-inf")), diagonal=1)
+        return self.norm(self.blocks(self.tok(ids) + self.pos[:L], mask=mask, is_causal=True))
+
+    def forward(self, ids: torch.Tensor) -> torch.Tensor:
+        """Next-token logits (B, L, vocab)."""
+        return self.hidden(ids) @ self.tok.weight.T
+
+    def prompt(self, goal: str) -> list[int]:
+        """<bos> goal <sep>: what the LM continues with a subgoal."""
+        return [self.vocab.stoi[BOS]] + self.vocab.encode(goal) + [self.vocab.stoi[SEP]]
+
+    @torch.no_grad()
+    def sample(self, goal: str, n: int, rng: np.random.Generator, temperature: float = 1.0) -> list[str]:
+        """n subgoal samples from p_LLM(w | g), as text (may repeat; may be malformed)."""
+        self.eval()
+        prompt = self.prompt(goal)
+        ids = torch.tensor([prompt] * n)
+        done = torch.zeros(n, dtype=torch.bool)
+        gen = torch.Generator().manual_seed(int(rng.integers(2**31)))
+        banned = [self.vocab.stoi[t] for t in (PAD, BOS, SEP)]
+        while ids.shape[1] < self.cfg.context and not done.all():
+            logits = self(ids)[:, -1] / temperature
+            logits[:, banned] = float("-inf")
+            probs = F.softmax(logits, dim=-1)
+            nxt = torch.multinomial(probs, 1, generator=gen).squeeze(1)
+            nxt = torch.where(done, torch.full_like(nxt, self.vocab.stoi[PAD]), nxt)
+            done |= nxt == self.vocab.stoi[EOS]
+            ids = torch.cat([ids, nxt[:, None]], dim=1)
+        texts = [self.vocab.decode(row[len(prompt):].tolist()) for row in ids]
+        return [t if finished else t + " " + BOS for t, finished in zip(texts, done.tolist())]  # unfinished: malformed
+
+    @torch.no_grad()
+    def encode_text(self, texts: list[str]) -> torch.Tensor:
+        """The frozen text encoder l_enc: mean-pooled hidden states, (N, dim)."""
+        self.eval()
+        out = []
+        for text in texts:
+            ids = torch.tensor([[self.vocab.stoi[BOS]] + self.vocab.encode(text)])
+            out.append(self.hidden(ids)[0, 1:].mean(0))
+        return torch.stack(out)
+
+
+def _batches(pairs, vocab: Vocabulary, context: int) -> tuple[torch.Tensor, torch.Tensor]:
+    rows = []
+    for goal, subgoal in pairs:
+        ids = [vocab.stoi[BOS]] + vocab.encode(goal) + [vocab.stoi[SEP]] + vocab.encode(subgoal) + [vocab.stoi[EOS]]
+        if len(ids) > context:
+            raise ValueError(f"a training text has {len(ids)} tokens; raise the LM context ({context})")
+        rows.append(ids + [vocab.stoi[PAD]] * (context - len(ids)))
+    return torch.tensor(rows), torch.tensor([r.index(vocab.stoi[SEP]) for r in rows])
+
+
+def train_language_model(cfg: LanguageModelConfig, minutes: float | None = None,
+                         cache: ArtifactCache | None = None) -> TrainResult:
+    """Train (or resume / load) the LM on the subgoal corpus; the loss covers the subgoal tokens only."""
+    pairs = corpus(cfg.train_tasks, cfg.seed)
+    vocab = Vocabulary.from_texts([t for pair in pairs for t in pair])
+    torch.manual_seed(cfg.seed)
+    model = LanguageModel(cfg, vocab)
+    ids, sep = _batches(pairs, vocab, cfg.context)
+    positions = torch.arange(cfg.context - 1)
+
+    def loss_fn(net, rng):
+        idx = torch.from_numpy(rng.integers(0, len(ids), cfg.batch_size))
+        x = ids[idx]
+        logits = net(x[:, :-1])
+        target = x[:, 1:].clone()
+        target[positions[None] < sep[idx, None]] = -100   # predict the subgoal, not the goal
+        target[target == vocab.stoi[PAD]] = -100
+        return F.cross_entropy(logits.reshape(-1, logits.shape[-1]), target.reshape(-1), ignore_index=-100)
+
+    config = {**asdict(cfg), "vocab": vocab.itos}
+    return train_resumable("language_model", config, CODE_VERSION, model, loss_fn, cfg.steps, cfg.lr, 0.0,
+                           cfg.seed, minutes, cache)
+
+
+def fingerprint(lm: LanguageModel) -> str:
+    """A short hash of the LM's weights: models that read its features record which LM they read."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    for key, tensor in sorted(lm.state_dict().items()):
+        digest.update(key.encode())
+        digest.update(tensor.detach().float().numpy().tobytes())
+    return digest.hexdigest()[:16]
+
+
+WEIGHTS_NAME = "language_model"
+RETRAIN = "python -m hip_lite train language-model --env paint-block --scale full --release"
+
+
+def _released_config() -> dict:
+    cfg = language_model_config("full")
+    pairs = corpus(cfg.train_tasks, cfg.seed)
+    return {**asdict(cfg), "vocab": Vocabulary.from_texts([t for pair in pairs for t in pair]).itos}
+
+
+def release(result: TrainResult) -> None:
+    """Write the trained full-scale LM to hip_lite/weights/ (its vocabulary in the config)."""
+    lm = result.model
+    save_weights(WEIGHTS_NAME, lm.state_dict(), {**asdict(lm.cfg), "vocab": lm.vocab.itos}, retrain_command=RETRAIN,
+                 training_seconds=round(result.log.seconds[-1], 1))
+
+
+def load_released() -> LanguageModel:
+    """The released full-scale LM (verified against the full preset and the corpus vocabulary)."""
+    config = _released_config()
+    lm = LanguageModel(language_model_config("full"), Vocabulary(config["vocab"]))
+    lm.load_state_dict(load_weights(WEIGHTS_NAME, config, RETRAIN))
+    return lm.eval()

@@ -1,0 +1,39 @@
+"""The replay check: the oracle's rendered rollout as a perfect video plan, actions from p_psi."""
+from __future__ import annotations
+
+import numpy as np
+
+from hip_lite.oracle import oracle_states
+from hip_lite.planners.base import SubgoalPlan
+from hip_lite.planners.oracle import OraclePlanner
+from hip_lite.robot import actions_from_states
+from hip_lite.scales import FRAMES_PER_SUBGOAL
+from hip_lite.timing import Timer
+
+
+class ReplayPlanner(OraclePlanner):
+    """Isolates action planning: the oracle's subgoal and its *rendered* rollout serve as a perfect
+    video plan; the learned inverse dynamics p_psi turns that video into the executed actions.
+
+    The rollout is imagined by running the oracle in the simulator and then restoring the state.
+    """
+
+    def __init__(self, env: str, encoder: str, T: int = FRAMES_PER_SUBGOAL):
+        from hip_lite.inverse_dynamics import load_released
+
+        super().__init__(env, T)
+        self.name = f"replay-{encoder}"
+        self.inverse_dynamics = load_released(env, encoder)
+
+    def plan(self, obs: np.ndarray, timer: Timer) -> SubgoalPlan | None:
+        with timer("subgoal_selection"):
+            subgoal = self.env.next_subgoal()
+        if subgoal is None:
+            return None
+        with timer("visual_planning"):  # here: render the oracle's rollout, then undo it
+            snap = self.env.snapshot()
+            video = np.stack([obs] + self.env.execute(actions_from_states(oracle_states(self.env, subgoal, self.T))))
+            self.env.restore(snap)
+        with timer("action_planning"):
+            actions = self.inverse_dynamics.predict_actions(video)
+        return SubgoalPlan(subgoal, actions, video=video)

@@ -1,0 +1,216 @@
+"""Task planning (paper section 2.1, appendices B.1, C.1, E.1): propose with the LM, ground with f_phi.
+
+The LM proposes M candidate subgoals from the goal text alone (p_LLM(w | g)). The classifier
+f_phi(x_{i,1}, {w_j}, g) then picks one by looking at the current observation: trained with a
+softmax cross-entropy over the M candidates, its logits estimate the log density ratios
+log p(x | w_j, g) / p(x | g) up to a shared constant, so its argmax is the candidate under which
+the observation is most likely (the density-ratio view, appendix B.1).
+"""
+from __future__ import annotations
+
+import abc
+from dataclasses import asdict, dataclass, field, replace
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from hip_lite.cache import ArtifactCache
+from hip_lite.datasets import OracleDataset, load_dataset
+from hip_lite.encoders import EncoderConfig, make_encoder
+from hip_lite.envs import get_domain
+from hip_lite.language import LanguageModel, fingerprint
+from hip_lite.scales import get_scale
+from hip_lite.training import TrainResult, train_resumable
+
+CODE_VERSION = "subgoal-classifier-1"
+
+
+class SubgoalProposer(abc.ABC):
+    """Anything that proposes candidate subgoals from the goal text alone.
+
+    To plug in another LLM (a local model, an HTTP endpoint), subclass this and implement
+    `propose`, e.g. by prompting with a few (goal, plan) examples and parsing one subgoal per
+    sample; the classifier and the rest of HiP only ever see the returned strings.
+    """
+
+    @abc.abstractmethod
+    def propose(self, goal: str, M: int, rng: np.random.Generator) -> list[str]:
+        """Up to M distinct candidate subgoals for `goal`."""
+
+
+class LMProposer(SubgoalProposer):
+    """Samples our small LM with temperature, keeps well-formed distinct subgoals, up to M."""
+
+    def __init__(self, lm: LanguageModel, env: str, temperature: float = 1.0, max_rounds: int = 6):
+        self.lm, self.domain = lm, get_domain(env)
+        self.temperature, self.max_rounds = temperature, max_rounds
+        self.samples = self.malformed = 0
+
+    def well_formed(self, subgoal: str) -> bool:
+        try:
+            self.domain.parse_subgoal(subgoal)
+        except ValueError:
+            return False
+        return True
+
+    def propose(self, goal: str, M: int, rng: np.random.Generator) -> list[str]:
+        found: list[str] = []
+        for _ in range(self.max_rounds):
+            for w in self.lm.sample(goal, M, rng, self.temperature):
+                self.samples += 1
+                if not self.well_formed(w):
+                    self.malformed += 1
+                elif w not in found:
+                    found.append(w)
+            if len(found) >= M:
+                break
+        return found[:M]
+
+
+@dataclass(frozen=True)
+class ClassifierConfig:
+    env: str = "paint-block"
+    train_tasks: int = 1000
+    encoder: EncoderConfig = field(default_factory=lambda: EncoderConfig(kind="resnet"))
+    hidden: tuple[int, ...] = (512, 256, 128)     # the paper's MLP
+    steps: int = 2000
+    batch_size: int = 64
+    lr: float = 1e-3                                # the paper's AdamW settings
+    weight_decay: float = 1e-6
+    seed: int = 0
+
+
+def classifier_config(env: str, scale: str, train_tasks: int | None = None) -> ClassifierConfig:
+    """`full` (1000 train tasks, 2000 steps) or `ci` (the ci dataset, 150 steps)."""
+    full = ClassifierConfig(env=env)
+    cfg = full if get_scale(scale).name == "full" else replace(full, train_tasks=get_scale(scale).train_tasks,
+                                                                 steps=150)
+    return cfg if train_tasks is None else replace(cfg, train_tasks=train_tasks)
+
+
+class SubgoalClassifier(nn.Module):
+    """f_phi: score each candidate by an MLP over [image features, goal features, candidate features].
+
+    One shared scorer per candidate (rather than one MLP emitting M logits) makes f_phi indifferent
+    to the order of the candidates and lets a mask drop missing ones (a proposer may return < M).
+    """
+
+    def __init__(self, cfg: ClassifierConfig, text_dim: int):
+        super().__init__()
+        self.cfg = cfg
+        self.image = make_encoder(cfg.encoder)
+        dims = [cfg.encoder.feature_dim + 2 * text_dim, *cfg.hidden]
+        layers = []
+        for a, b in zip(dims[:-1], dims[1:]):
+            layers += [nn.Linear(a, b), nn.SiLU()]
+        self.mlp = nn.Sequential(*layers, nn.Linear(dims[-1], 1))
+
+    def forward(self, images: torch.Tensor, goal: torch.Tensor, candidates: torch.Tensor,
+                mask: torch.Tensor | None = None) -> torch.Tensor:
+        """images (B,H,W,3) uint8, goal (B,d), candidates (B,M,d), mask (B,M) bool -> logits (B,M)."""
+        img = self.image(images)
+        M = candidates.shape[1]
+        joint = torch.cat([img[:, None].expand(-1, M, -1), goal[:, None].expand(-1, M, -1), candidates], dim=-1)
+        logits = self.mlp(joint).squeeze(-1)
+        return logits if mask is None else logits.masked_fill(~mask, float("-inf"))
+
+
+class TextFeatures:
+    """Frozen LM features of every goal and subgoal text, computed once and looked up by string."""
+
+    def __init__(self, lm: LanguageModel):
+        self.lm, self.table = lm, {}
+
+    def __call__(self, texts: list[str]) -> torch.Tensor:
+        missing = [t for t in dict.fromkeys(texts) if t not in self.table]
+        if missing:
+            self.table.update(zip(missing, self.lm.encode_text(missing)))
+        return torch.stack([self.table[t] for t in texts])
+
+
+def classify_tensors(data: OracleDataset, text: TextFeatures):
+    """D_classify as tensors: images, goal features, candidate features, labels."""
+    x1, goals, candidates, labels = data.classify()
+    M = len(candidates[0])
+    cand = text([w for c in candidates for w in c]).reshape(len(candidates), M, -1)
+    return torch.from_numpy(np.ascontiguousarray(x1)), text(goals), cand, torch.from_numpy(labels)
+
+
+def train_classifier(cfg: ClassifierConfig, lm: LanguageModel, minutes: float | None = None, workers: int = 1,
+                     cache: ArtifactCache | None = None) -> TrainResult:
+    """Train (or resume / load) f_phi on D_classify of `cfg.train_tasks` seen tasks, the LM frozen."""
+    text = TextFeatures(lm)
+    images, goal, cand, labels = classify_tensors(load_dataset(cfg.env, cfg.train_tasks, seed=cfg.seed,
+                                                               workers=workers, cache=cache), text)
+    torch.manual_seed(cfg.seed)
+    model = SubgoalClassifier(cfg, goal.shape[1])
+
+    def loss_fn(net, rng):
+        idx = torch.from_numpy(rng.integers(0, len(labels), cfg.batch_size))
+        return F.cross_entropy(net(images[idx], goal[idx], cand[idx]), labels[idx])
+
+    config = _config_with_lm(cfg, lm)
+    return train_resumable("subgoal_classifier", config, CODE_VERSION, model, loss_fn, cfg.steps, cfg.lr,
+                           cfg.weight_decay, cfg.seed, minutes, cache)
+
+
+@torch.no_grad()
+def choose(model: SubgoalClassifier, text: TextFeatures, obs: np.ndarray, goal: str,
+           candidates: list[str]) -> tuple[int, np.ndarray]:
+    """w* = argmax_j f_phi(x, {w_j}, g)_j for one observation; returns (index, softmax scores)."""
+    model.eval()
+    logits = model(torch.from_numpy(obs[None].copy()), text([goal]), text(candidates)[None])[0]
+    return int(logits.argmax()), F.softmax(logits, -1).numpy()
+
+
+@torch.no_grad()
+def accuracy(model: SubgoalClassifier, text: TextFeatures, data: OracleDataset) -> float:
+    """Subgoal-prediction accuracy on a dataset's (x_{i,1}, g, candidates, label) rows."""
+    model.eval()
+    images, goal, cand, labels = classify_tensors(data, text)
+    preds = torch.cat([model(images[i:i + 256], goal[i:i + 256], cand[i:i + 256]).argmax(-1)
+                       for i in range(0, len(labels), 256)])
+    return float((preds == labels).float().mean())
+
+
+def coverage(proposer: SubgoalProposer, data: OracleDataset, M: int, rng: np.random.Generator) -> float:
+    """How often the correct next subgoal is among the proposer's M candidates."""
+    return float(np.mean([w in proposer.propose(g, M, rng) for g, w in zip(data.goals, data.subgoals)]))
+
+
+def weights_name(env: str) -> str:
+    return f"subgoal_classifier-{env}"
+
+
+def retrain_command(env: str) -> str:
+    return f"python -m hip_lite train subgoal-classifier --env {env} --scale full --release"
+
+
+def _config_with_lm(cfg: ClassifierConfig, lm: LanguageModel) -> dict:
+    """f_phi's identity includes the exact LM whose features it reads (its weights' fingerprint)."""
+    return {**asdict(cfg), "text_encoder": asdict(lm.cfg), "text_encoder_weights": fingerprint(lm),
+            "vocab": lm.vocab.itos}
+
+
+def _released_config(env: str, lm: LanguageModel) -> dict:
+    return _config_with_lm(classifier_config(env, "full"), lm)
+
+
+def release(result: TrainResult, lm: LanguageModel) -> None:
+    """Write the trained full-scale f_phi to hip_lite/weights/ (fp16)."""
+    from hip_lite.weights import save_weights
+
+    env = result.model.cfg.env
+    save_weights(weights_name(env), result.model.state_dict(), _released_config(env, lm),
+                 retrain_command=retrain_command(env), training_seconds=round(result.log.seconds[-1], 1))
+
+
+def load_released(env: str, lm: LanguageModel) -> SubgoalClassifier:
+    """The released full-scale f_phi for `env`, which reads the released LM's text features."""
+    from hip_lite.weights import load_weights
+
+    model = SubgoalClassifier(classifier_config(env, "full"), lm.cfg.dim)
+    model.load_state_dict(load_weights(weights_name(env), _released_config(env, lm), retrain_command(env)))
+    return model.eval()

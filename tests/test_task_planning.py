@@ -1,0 +1,89 @@
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from hip_lite import language
+from hip_lite import task_planning as tp
+from hip_lite.cache import ArtifactCache
+
+
+@pytest.fixture(scope="module")
+def small_lm_run(tmp_path_factory):
+    cfg = replace(language.language_model_config("ci"), train_tasks=32, steps=400, layers=2, dim=64)
+    return language.train_language_model(cfg, cache=ArtifactCache(tmp_path_factory.mktemp("lm")))
+
+
+@pytest.fixture(scope="module")
+def small_lm(small_lm_run):
+    return small_lm_run.model
+
+
+def test_vocabulary_rejects_unknown_words():
+    vocab = language.Vocabulary.from_texts(["place red block in brown box"])
+    assert vocab.decode(vocab.encode("place red block")) == "place red block"
+    assert vocab.decode(vocab.encode("place red") + [vocab.stoi[language.SEP]]) == "place red <sep>"
+    with pytest.raises(ValueError, match="'teleport'"):
+        vocab.encode("teleport red block")
+
+
+def test_corpus_is_text_from_seen_train_tasks(paint_block):
+    pairs = language.corpus(20)
+    assert len(pairs) >= 80 and all(isinstance(g, str) and isinstance(w, str) for g, w in pairs)
+    for goal, subgoal in pairs:
+        paint_block.parse_goal(goal)
+        paint_block.parse_subgoal(subgoal)
+
+
+def test_lm_training_lowers_the_loss(small_lm_run):
+    log = small_lm_run.log
+    assert small_lm_run.done and log.smoothed(10)[-1] < 0.5 * log.smoothed(10)[0]
+
+
+def test_proposer_returns_distinct_well_formed_subgoals_deterministically(small_lm, paint_block):
+    proposer = tp.LMProposer(small_lm, "paint-block")
+    goal = paint_block.goal_text(paint_block.sample_tasks("unseen", 1, 0)[0])
+    first = proposer.propose(goal, 6, np.random.default_rng(3))
+    assert first == proposer.propose(goal, 6, np.random.default_rng(3))
+    assert 3 <= len(first) == len(set(first)) <= 6
+    for w in first:
+        paint_block.parse_subgoal(w)             # raises on a malformed one
+    assert proposer.samples % 6 == 0 and proposer.samples > 0
+
+
+def test_text_encoder_features(small_lm):
+    feats = tp.TextFeatures(small_lm)(["place red block in brown box", "place white block in red bowl"])
+    assert feats.shape == (2, small_lm.cfg.dim) and not torch.allclose(feats[0], feats[1])
+
+
+def test_classifier_shapes_masking_and_order_equivariance():
+    torch.manual_seed(0)
+    cfg = replace(tp.classifier_config("paint-block", "ci"), encoder=replace(tp.ClassifierConfig().encoder, width=8))
+    model = tp.SubgoalClassifier(cfg, text_dim=16).eval()
+    images = torch.randint(0, 255, (3, 48, 64, 3), dtype=torch.uint8)
+    goal, cands = torch.randn(3, 16), torch.randn(3, 6, 16)
+    logits = model(images, goal, cands)
+    assert logits.shape == (3, 6)
+    mask = torch.ones(3, 6, dtype=torch.bool)
+    mask[:, 4:] = False
+    masked = model(images, goal, cands, mask)
+    assert torch.isinf(masked[:, 4:]).all() and torch.allclose(masked[:, :4], logits[:, :4])
+    perm = torch.tensor([5, 3, 1, 0, 2, 4])
+    assert torch.allclose(model(images, goal, cands[:, perm]), logits[:, perm], atol=1e-5)
+
+
+def test_coverage_counts_the_correct_subgoal(paint_block, tmp_path):
+    class Perfect(tp.SubgoalProposer):
+        def propose(self, goal, M, rng):
+            return paint_block.candidate_subgoals(goal)[:M]
+
+    class Blind(tp.SubgoalProposer):
+        def propose(self, goal, M, rng):
+            return ["place white block in red bowl"]
+
+    from hip_lite.datasets import load_dataset
+
+    data = load_dataset("paint-block", 2, cache=ArtifactCache(tmp_path))
+    assert tp.coverage(Perfect(), data, 6, np.random.default_rng(0)) == 1.0
+    assert tp.coverage(Blind(), data, 6, np.random.default_rng(0)) < 0.5

@@ -82,30 +82,28 @@ class InverseDynamics(nn.Module):
         return actions
 
 
-def _build(cfg: InverseDynamicsConfig, states: np.ndarray) -> InverseDynamics:
-    torch.manual_seed(cfg.seed)
-    model = InverseDynamics(cfg)
-    model.state_mean.copy_(torch.from_numpy(states.mean(0)).float())
-    model.state_std.copy_(torch.from_numpy(states.std(0) + 1e-3).float())
-    if cfg.init_from:
-        load_init(model.encoder, {k.removeprefix("encoder."): v for k, v in load_weights(cfg.init_from, None).items()})
-    return model
-
-
 def train_inverse_dynamics(cfg: InverseDynamicsConfig, minutes: float | None = None, workers: int = 1,
                            cache: ArtifactCache | None = None) -> TrainResult:
     """Train (or resume, or load from the cache) p_psi on D_inv of `cfg.train_tasks` seen tasks."""
-    frames, states = load_dataset(cfg.env, cfg.train_tasks, seed=cfg.seed, workers=workers,
-                                  cache=cache).inverse_dynamics()
-    model = _build(cfg, states)
-    frames_t = torch.from_numpy(frames)
-    target = (torch.from_numpy(states).float() - model.state_mean) / model.state_std
+    torch.manual_seed(cfg.seed)
+    model = InverseDynamics(cfg)
+    if cfg.init_from:
+        load_init(model.encoder, {k.removeprefix("encoder."): v for k, v in load_weights(cfg.init_from, None).items()})
 
-    def loss_fn(net, rng):
-        idx = torch.from_numpy(rng.integers(0, len(frames_t), cfg.batch_size))
-        return nn.functional.mse_loss(net(frames_t[idx]), target[idx])
+    def make_loss(net):
+        frames, states = load_dataset(cfg.env, cfg.train_tasks, seed=cfg.seed, workers=workers,
+                                      cache=cache).inverse_dynamics()
+        net.state_mean.copy_(torch.from_numpy(states.mean(0)).float())
+        net.state_std.copy_(torch.from_numpy(states.std(0) + 1e-3).float())
+        frames_t = torch.from_numpy(frames)
+        target = (torch.from_numpy(states).float() - net.state_mean) / net.state_std
 
-    return train_resumable("inverse_dynamics", asdict(cfg), CODE_VERSION, model, loss_fn, cfg.steps,
+        def loss_fn(net, rng):
+            idx = torch.from_numpy(rng.integers(0, len(frames_t), cfg.batch_size))
+            return nn.functional.mse_loss(net(frames_t[idx]), target[idx])
+        return loss_fn
+
+    return train_resumable("inverse_dynamics", asdict(cfg), CODE_VERSION, model, make_loss, cfg.steps,
                            cfg.lr, cfg.weight_decay, cfg.seed, minutes, cache)
 
 

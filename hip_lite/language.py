@@ -162,24 +162,27 @@ def _batches(pairs, vocab: Vocabulary, context: int) -> tuple[torch.Tensor, torc
 def train_language_model(cfg: LanguageModelConfig, minutes: float | None = None,
                          cache: ArtifactCache | None = None) -> TrainResult:
     """Train (or resume / load) the LM on the subgoal corpus; the loss covers the subgoal tokens only."""
-    pairs = corpus(cfg.train_tasks, cfg.seed)
+    pairs = corpus(cfg.train_tasks, cfg.seed)   # text only: cheap, and it fixes the vocabulary
     vocab = Vocabulary.from_texts([t for pair in pairs for t in pair])
     torch.manual_seed(cfg.seed)
     model = LanguageModel(cfg, vocab)
-    ids, sep = _batches(pairs, vocab, cfg.context)
-    positions = torch.arange(cfg.context - 1)
 
-    def loss_fn(net, rng):
-        idx = torch.from_numpy(rng.integers(0, len(ids), cfg.batch_size))
-        x = ids[idx]
-        logits = net(x[:, :-1])
-        target = x[:, 1:].clone()
-        target[positions[None] < sep[idx, None]] = -100   # predict the subgoal, not the goal
-        target[target == vocab.stoi[PAD]] = -100
-        return F.cross_entropy(logits.reshape(-1, logits.shape[-1]), target.reshape(-1), ignore_index=-100)
+    def make_loss(_):
+        ids, sep = _batches(pairs, vocab, cfg.context)
+        positions = torch.arange(cfg.context - 1)
+
+        def loss_fn(net, rng):
+            idx = torch.from_numpy(rng.integers(0, len(ids), cfg.batch_size))
+            x = ids[idx]
+            logits = net(x[:, :-1])
+            target = x[:, 1:].clone()
+            target[positions[None] < sep[idx, None]] = -100   # predict the subgoal, not the goal
+            target[target == vocab.stoi[PAD]] = -100
+            return F.cross_entropy(logits.reshape(-1, logits.shape[-1]), target.reshape(-1), ignore_index=-100)
+        return loss_fn
 
     config = {**asdict(cfg), "vocab": vocab.itos}
-    return train_resumable("language_model", config, CODE_VERSION, model, loss_fn, cfg.steps, cfg.lr, 0.0,
+    return train_resumable("language_model", config, CODE_VERSION, model, make_loss, cfg.steps, cfg.lr, 0.0,
                            cfg.seed, minutes, cache)
 
 

@@ -141,19 +141,20 @@ def classify_tensors(data: OracleDataset, text: TextFeatures):
 def train_classifier(cfg: ClassifierConfig, lm: LanguageModel, minutes: float | None = None, workers: int = 1,
                      cache: ArtifactCache | None = None) -> TrainResult:
     """Train (or resume / load) f_phi on D_classify of `cfg.train_tasks` seen tasks, the LM frozen."""
-    text = TextFeatures(lm)
-    images, goal, cand, labels = classify_tensors(load_dataset(cfg.env, cfg.train_tasks, seed=cfg.seed,
-                                                               workers=workers, cache=cache), text)
     torch.manual_seed(cfg.seed)
-    model = SubgoalClassifier(cfg, goal.shape[1])
+    model = SubgoalClassifier(cfg, lm.cfg.dim)
 
-    def loss_fn(net, rng):
-        idx = torch.from_numpy(rng.integers(0, len(labels), cfg.batch_size))
-        return F.cross_entropy(net(images[idx], goal[idx], cand[idx]), labels[idx])
+    def make_loss(_):
+        data = load_dataset(cfg.env, cfg.train_tasks, seed=cfg.seed, workers=workers, cache=cache)
+        images, goal, cand, labels = classify_tensors(data, TextFeatures(lm))
 
-    config = _config_with_lm(cfg, lm)
-    return train_resumable("subgoal_classifier", config, CODE_VERSION, model, loss_fn, cfg.steps, cfg.lr,
-                           cfg.weight_decay, cfg.seed, minutes, cache)
+        def loss_fn(net, rng):
+            idx = torch.from_numpy(rng.integers(0, len(labels), cfg.batch_size))
+            return F.cross_entropy(net(images[idx], goal[idx], cand[idx]), labels[idx])
+        return loss_fn
+
+    return train_resumable("subgoal_classifier", _config_with_lm(cfg, lm), CODE_VERSION, model, make_loss,
+                           cfg.steps, cfg.lr, cfg.weight_decay, cfg.seed, minutes, cache)
 
 
 @torch.no_grad()

@@ -55,16 +55,25 @@ def lr_at(step: int, steps: int, lr: float, warmup: int = 100) -> float:
     return lr * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0))))
 
 
+LossFn = Callable[[torch.nn.Module, np.random.Generator], torch.Tensor]
+
+
 def train_resumable(name: str, config: Any, code_version: str, model: torch.nn.Module,
-                    loss_fn: Callable[[torch.nn.Module, np.random.Generator], torch.Tensor],
+                    make_loss: Callable[[torch.nn.Module], LossFn],
                     steps: int, lr: float, weight_decay: float = 0.01, seed: int = 0,
                     minutes: float | None = None, cache: ArtifactCache | None = None) -> TrainResult:
-    """Train `model` for `steps` AdamW steps of `loss_fn(model, rng)`, resuming from the cache."""
+    """Train `model` for `steps` AdamW steps of `loss(model, rng)`, resuming from the cache.
+
+    `make_loss(model)` loads the data (and may set data-derived buffers such as normalisation
+    statistics); it is only called when there is training left to do, so loading a finished
+    model never touches its dataset.
+    """
     cache = cache or ArtifactCache()
     final = cache.load(name, config, code_version)
     if final is not None:
         model.load_state_dict(final["model"])
         return TrainResult(model.eval(), final["log"], True)
+    loss_fn = make_loss(model)
     optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay)
     ckpt = cache.load(name + ".checkpoint", config, code_version)
     start_step, log = 0, TrainLog()

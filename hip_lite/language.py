@@ -41,14 +41,14 @@ class LanguageModelConfig:
     layers: int = 3
     heads: int = 4
     context: int = 40
-    steps: int = 2000
+    steps: int = 8000
     batch_size: int = 64
     lr: float = 1e-3
     seed: int = 0
 
 
 def language_model_config(scale: str) -> LanguageModelConfig:
-    """`full`: 2000 tasks per domain, 2000 steps; `ci`: a quick run on a small corpus."""
+    """`full`: 2000 tasks per domain, 8000 steps (2000 left a fifth of the subgoals uncovered); `ci`: a quick run."""
     full = LanguageModelConfig()
     return full if get_scale(scale).name == "full" else replace(full, train_tasks=64, steps=200)
 

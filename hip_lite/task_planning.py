@@ -41,11 +41,16 @@ class SubgoalProposer(abc.ABC):
 
 
 class LMProposer(SubgoalProposer):
-    """Samples our small LM with temperature, keeps well-formed distinct subgoals, up to M."""
+    """Samples our small LM with temperature and returns the M most frequent well-formed subgoals.
 
-    def __init__(self, lm: LanguageModel, env: str, temperature: float = 1.0, max_rounds: int = 6):
+    Ranking by frequency over several rounds of M samples approximates the top-M of p_LLM(w | g):
+    a rare wrong variant does not take a slot from a likely subgoal just by being drawn early.
+    """
+
+    def __init__(self, lm: LanguageModel, env: str, temperature: float = 1.0, rounds: int = 4,
+                 max_rounds: int = 10):
         self.lm, self.domain = lm, get_domain(env)
-        self.temperature, self.max_rounds = temperature, max_rounds
+        self.temperature, self.rounds, self.max_rounds = temperature, rounds, max_rounds
         self.samples = self.malformed = 0
 
     def well_formed(self, subgoal: str) -> bool:
@@ -56,17 +61,17 @@ class LMProposer(SubgoalProposer):
         return True
 
     def propose(self, goal: str, M: int, rng: np.random.Generator) -> list[str]:
-        found: list[str] = []
-        for _ in range(self.max_rounds):
+        counts: dict[str, int] = {}   # insertion-ordered: ties go to the first drawn
+        for round_ in range(self.max_rounds):
             for w in self.lm.sample(goal, M, rng, self.temperature):
                 self.samples += 1
                 if not self.well_formed(w):
                     self.malformed += 1
-                elif w not in found:
-                    found.append(w)
-            if len(found) >= M:
+                else:
+                    counts[w] = counts.get(w, 0) + 1
+            if round_ + 1 >= self.rounds and len(counts) >= M:
                 break
-        return found[:M]
+        return sorted(counts, key=lambda w: -counts[w])[:M]
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,7 @@ import subprocess
 from hip_lite import REPO_ROOT
 from hip_lite.devices import describe_device
 
-CODE_PATHS = ("hip_lite", "notebooks/*.ipynb", "pyproject.toml", "environment.txt")
+CODE_PATHS = ("hip_lite", ":!hip_lite/weights", "notebooks/*.ipynb", "pyproject.toml", "environment.txt")
 
 
 def git_commit() -> str:

@@ -31,8 +31,12 @@ class ReplayPlanner(OraclePlanner):
         if subgoal is None:
             return None
         with timer("visual_planning"):  # here: render the oracle's rollout, then undo it
+            try:
+                states = oracle_states(self.env, subgoal, self.T)
+            except ValueError:   # earlier learned actions broke the scene (e.g. painted a block wrongly)
+                return None      # the oracle has no plan from here: the episode ends as a failure
             snap = self.env.snapshot()
-            video = np.stack([obs] + self.env.execute(actions_from_states(oracle_states(self.env, subgoal, self.T))))
+            video = np.stack([obs] + self.env.execute(actions_from_states(states)))
             self.env.restore(snap)
         with timer("action_planning"):
             actions = self.inverse_dynamics.predict_actions(video)

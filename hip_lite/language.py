@@ -11,7 +11,6 @@ model can propose subgoals through the `SubgoalProposer` interface.
 """
 from __future__ import annotations
 
-import abc
 from dataclasses import asdict, dataclass, replace
 
 import numpy as np

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from hip_lite.envs.base import TabletopEnv, Waypoint
-from hip_lite.robot import STATE_DIM
+
 
 SEGMENT_OVERHEAD_M = 0.06   # each segment costs this much "distance" when allotting steps
 

@@ -22,7 +22,7 @@ from hip_lite.weights import load_weights, save_weights
 
 # The cache key's code version. Bump it when a change alters what training produces; an explicit
 # version (not a source hash) keeps hours of checkpointed training valid across unrelated edits.
-CODE_VERSION = "inverse-dynamics-1"
+CODE_VERSION = "inverse-dynamics-2"  # 2: oracle dwells one step at suction switches
 
 
 @dataclass(frozen=True)
@@ -114,13 +114,8 @@ def retrain_command(env: str, encoder: str) -> str:
 def release(result: TrainResult) -> None:
     """Write a trained full-scale model to hip_lite/weights/ (fp16), its loss curve in the metadata."""
     cfg = result.model.cfg
-    every = max(1, len(result.log.steps) // 200)
-    smooth = result.log.smoothed(50)
-    offset = len(result.log.steps) - len(smooth)  # a running mean is shorter by window - 1
-    curve = {"steps": result.log.steps[offset::every], "loss": [round(float(x), 5) for x in smooth[::every]],
-             "seconds": [round(x, 1) for x in result.log.seconds[offset::every]]}
     save_weights(weights_name(cfg.env, cfg.encoder.kind), result.model.state_dict(), asdict(cfg),
-                 retrain_command=retrain_command(cfg.env, cfg.encoder.kind), training_curve=curve,
+                 retrain_command=retrain_command(cfg.env, cfg.encoder.kind), training_curve=result.log.curve(),
                  full_precision=("state_mean", "state_std"),
                  training_seconds=round(result.log.seconds[-1], 1))
 

@@ -147,6 +147,23 @@ class LanguageModel(nn.Module):
             out.append(self.hidden(ids)[0, 1:].mean(0))
         return torch.stack(out)
 
+    @torch.no_grad()
+    def encode_tokens(self, texts: list[str], length: int = 12) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-word frozen hidden states for cross-attention: (N, length, dim) and a (N, length) valid mask.
+
+        Pooling averages the colour words away; attention over the words keeps "red" and "blue" apart.
+        """
+        self.eval()
+        states = torch.zeros(len(texts), length, self.cfg.dim)
+        mask = torch.zeros(len(texts), length, dtype=torch.bool)
+        for i, text in enumerate(texts):
+            ids = [self.vocab.stoi[BOS]] + self.vocab.encode(text)
+            if len(ids) - 1 > length:
+                raise ValueError(f"{text!r} has {len(ids) - 1} words; the text encoder keeps {length}")
+            states[i, :len(ids) - 1] = self.hidden(torch.tensor([ids]))[0, 1:]
+            mask[i, :len(ids) - 1] = True
+        return states, mask
+
 
 def _batches(pairs, vocab: Vocabulary, context: int) -> tuple[torch.Tensor, torch.Tensor]:
     rows = []
@@ -183,17 +200,6 @@ def train_language_model(cfg: LanguageModelConfig, minutes: float | None = None,
     config = {**asdict(cfg), "vocab": vocab.itos}
     return train_resumable("language_model", config, CODE_VERSION, model, make_loss, cfg.steps, cfg.lr, 0.0,
                            cfg.seed, minutes, cache)
-
-
-def fingerprint(lm: LanguageModel) -> str:
-    """A short hash of the LM's weights: models that read its features record which LM they read."""
-    import hashlib
-
-    digest = hashlib.sha256()
-    for key, tensor in sorted(lm.state_dict().items()):
-        digest.update(key.encode())
-        digest.update(tensor.detach().float().numpy().tobytes())
-    return digest.hexdigest()[:16]
 
 
 WEIGHTS_NAME = "language_model"

@@ -20,9 +20,10 @@ from hip_lite.cache import ArtifactCache
 from hip_lite.datasets import OracleDataset, load_dataset
 from hip_lite.encoders import EncoderConfig, make_encoder
 from hip_lite.envs import get_domain
-from hip_lite.language import LanguageModel, fingerprint
+from hip_lite.language import LanguageModel
 from hip_lite.scales import get_scale
 from hip_lite.training import TrainResult, train_resumable
+from hip_lite.weights import fingerprint
 
 CODE_VERSION = "subgoal-classifier-1"
 

@@ -39,6 +39,14 @@ class TrainLog:
         kernel = np.ones(min(window, len(losses))) / min(window, len(losses))
         return np.convolve(losses, kernel, mode="valid")
 
+    def curve(self, window: int = 50, points: int = 200) -> dict:
+        """A smoothed, thinned loss curve (steps, loss, seconds) small enough for a weights' metadata."""
+        every = max(1, len(self.steps) // points)
+        smooth = self.smoothed(window)
+        offset = len(self.steps) - len(smooth)  # a running mean is shorter by window - 1
+        return {"steps": self.steps[offset::every], "loss": [round(float(x), 5) for x in smooth[::every]],
+                "seconds": [round(x, 1) for x in self.seconds[offset::every]]}
+
 
 @dataclass
 class TrainResult:
@@ -61,12 +69,13 @@ LossFn = Callable[[torch.nn.Module, np.random.Generator], torch.Tensor]
 def train_resumable(name: str, config: Any, code_version: str, model: torch.nn.Module,
                     make_loss: Callable[[torch.nn.Module], LossFn],
                     steps: int, lr: float, weight_decay: float = 0.01, seed: int = 0,
-                    minutes: float | None = None, cache: ArtifactCache | None = None) -> TrainResult:
+                    minutes: float | None = None, cache: ArtifactCache | None = None,
+                    after_step: Callable[[torch.nn.Module], None] | None = None) -> TrainResult:
     """Train `model` for `steps` AdamW steps of `loss(model, rng)`, resuming from the cache.
 
     `make_loss(model)` loads the data (and may set data-derived buffers such as normalisation
     statistics); it is only called when there is training left to do, so loading a finished
-    model never touches its dataset.
+    model never touches its dataset. `after_step(model)` runs after each optimiser step (an EMA update).
     """
     cache = cache or ArtifactCache()
     final = cache.load(name, config, code_version)
@@ -100,6 +109,8 @@ def train_resumable(name: str, config: Any, code_version: str, model: torch.nn.M
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         optimizer.step()
+        if after_step is not None:
+            after_step(model)
         log.append(step, loss.item(), offset + time.time() - began)
         if step % 20 == 0:
             bar.set_postfix(loss=f"{np.mean(log.losses[-20:]):.4f}")

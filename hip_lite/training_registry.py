@@ -36,11 +36,53 @@ def _subgoal_classifier(env: str, scale: str, minutes: float | None, workers: in
     return result
 
 
+def _video_autoencoder(env: str, scale: str, minutes: float | None, workers: int, release: bool) -> TrainResult:
+    from hip_lite import video_autoencoder as vae
+
+    result = vae.train_autoencoder(vae.autoencoder_config(env, scale), minutes, workers)
+    if release and result.done and get_scale(scale).name == "full":
+        vae.release(result)
+    return result
+
+
+def _frozen_video_inputs(env: str, scale: str):
+    """The autoencoder and LM a video model builds on: released at full scale, trained quickly at ci."""
+    from hip_lite import language, video_autoencoder as vae
+
+    if get_scale(scale).name == "full":
+        return vae.load_released(env), language.load_released()
+    return (vae.train_autoencoder(vae.autoencoder_config(env, scale)).model,
+            language.train_language_model(language.language_model_config(scale)).model)
+
+
+def _video_diffusion(env: str, scale: str, minutes: float | None, workers: int, release: bool) -> TrainResult:
+    from hip_lite import video_diffusion as vd
+
+    autoencoder, lm = _frozen_video_inputs(env, scale)
+    result = vd.train_diffusion(vd.diffusion_config(env, scale), autoencoder, lm, minutes, workers)
+    if release and result.done and get_scale(scale).name == "full":
+        vd.release(result, autoencoder, lm)
+    return result
+
+
+def _trajectory_classifier(env: str, scale: str, minutes: float | None, workers: int, release: bool) -> TrainResult:
+    from hip_lite import trajectory_classifier as tc
+
+    autoencoder, _ = _frozen_video_inputs(env, scale)
+    result = tc.train_trajectory_classifier(tc.trajectory_classifier_config(env, scale), autoencoder, minutes, workers)
+    if release and result.done and get_scale(scale).name == "full":
+        tc.release(result, autoencoder)
+    return result
+
+
 TRAINABLE = {
     "language-model": _language_model,          # text only; the same LM serves every domain
     "subgoal-classifier": _subgoal_classifier,
     "inverse-dynamics-resnet": _inverse_dynamics("resnet"),
     "inverse-dynamics-vit": _inverse_dynamics("vit"),
+    "video-autoencoder": _video_autoencoder,             # train before the two below: they read its latents
+    "video-diffusion": _video_diffusion,
+    "trajectory-classifier": _trajectory_classifier,
 }
 
 

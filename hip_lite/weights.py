@@ -91,3 +91,12 @@ def load_weights(name: str, config: Any | None, retrain_command: str | None = No
                            f"(differs in: {', '.join(changed)}); retrain with: {retrain}")
     tensors = torch.load(io.BytesIO(payload), map_location="cpu", weights_only=True)
     return {k: (v.float() if v.is_floating_point() else v) for k, v in tensors.items()}
+
+
+def fingerprint(module: torch.nn.Module) -> str:
+    """A short hash of a module's weights: a model that reads another's outputs records which one it read."""
+    digest = hashlib.sha256()
+    for key, tensor in sorted(module.state_dict().items()):
+        digest.update(key.encode())
+        digest.update(tensor.detach().float().numpy().tobytes())
+    return digest.hexdigest()[:16]

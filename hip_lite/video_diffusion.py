@@ -1,0 +1,302 @@
+"""The latent video diffusion model p_phi(tau_x | w, x_1) (paper section 2.2, appendix C.2).
+
+eps_phi(z_k, l_enc(w), v_enc(x_1), k) is a small 2-D UNet over the packed tri-plane canvas
+(C x 40 x 16, see video_autoencoder.py). Conditioning:
+- the first frame: v_enc of the first frame tiled T times, concatenated to the noisy latent as
+  extra input channels (PVDM's way of conditioning on frames);
+- the subgoal text: cross-attention from the UNet's low-resolution feature maps to the frozen LM's
+  per-word states (as LDM does), because pooled text features lose which colour is which;
+- the noise level: a sinusoidal embedding added inside every residual block.
+During training the text is replaced by a learned null token with probability `p_uncond`, so one
+network gives both eps(z_k, w, k) and eps(z_k, k) for classifier-free guidance.
+
+The network predicts v (diffusion.py); EMA weights are what sampling uses.
+"""
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import asdict, dataclass, replace
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from hip_lite import diffusion
+from hip_lite.cache import ArtifactCache
+from hip_lite.language import LanguageModel
+from hip_lite.scales import get_scale
+from hip_lite.training import TrainResult, train_resumable
+from hip_lite.video_autoencoder import TriplaneAutoencoder, encode_video_dataset
+from hip_lite.weights import fingerprint, load_weights, save_weights
+
+CODE_VERSION = "video-diffusion-1"
+TEXT_TOKENS = 12
+
+
+@dataclass(frozen=True)
+class DiffusionConfig:
+    env: str = "paint-block"
+    train_tasks: int = 1000
+    width: int = 48            # UNet channels at full resolution (x2 at the two lower levels); 1.8M
+                               # parameters, ~0.9 s per step of 32 on one core (64: 3.1M, 1.5 s)
+    heads: int = 4
+    p_uncond: float = 0.1      # probability of the null text token in training
+    steps: int = 30000
+    batch_size: int = 32
+    lr: float = 3e-4
+    ema: float = 0.999
+    snapshot_every: int = 2000  # EMA snapshots kept for the plan-accuracy-vs-training-time curve
+    seed: int = 0
+
+
+def diffusion_config(env: str, scale: str) -> DiffusionConfig:
+    full = DiffusionConfig(env=env)
+    if get_scale(scale).name == "full":
+        return full
+    return replace(full, train_tasks=get_scale(scale).train_tasks, steps=200, width=32, ema=0.99, snapshot_every=100)
+
+
+# --- the network ---------------------------------------------------------------------------------
+def timestep_embedding(k: torch.Tensor, dim: int) -> torch.Tensor:
+    half = dim // 2
+    freqs = torch.exp(-math.log(10000.0) * torch.arange(half) / half)
+    angles = k.float()[:, None] * freqs[None]
+    return torch.cat([angles.sin(), angles.cos()], dim=1)
+
+
+def _norm(c: int) -> nn.GroupNorm:
+    return nn.GroupNorm(min(8, c), c)
+
+
+class _ResBlock(nn.Module):
+    def __init__(self, cin: int, cout: int, emb: int):
+        super().__init__()
+        self.in_layers = nn.Sequential(_norm(cin), nn.SiLU(), nn.Conv2d(cin, cout, 3, padding=1))
+        self.emb = nn.Linear(emb, cout)
+        self.out_layers = nn.Sequential(_norm(cout), nn.SiLU(), nn.Conv2d(cout, cout, 3, padding=1))
+        nn.init.zeros_(self.out_layers[-1].weight)
+        nn.init.zeros_(self.out_layers[-1].bias)
+        self.skip = nn.Conv2d(cin, cout, 1) if cin != cout else nn.Identity()
+
+    def forward(self, x, emb):
+        h = self.in_layers(x) + self.emb(emb)[:, :, None, None]
+        return self.skip(x) + self.out_layers(h)
+
+
+class _AttentionBlock(nn.Module):
+    """Self-attention over the canvas (lets the three planes talk) + cross-attention to the text."""
+
+    def __init__(self, c: int, text_dim: int, heads: int):
+        super().__init__()
+        self.norm1, self.norm2, self.norm3 = nn.LayerNorm(c), nn.LayerNorm(c), nn.LayerNorm(c)
+        self.self_attn = nn.MultiheadAttention(c, heads, batch_first=True)
+        self.cross_attn = nn.MultiheadAttention(c, heads, kdim=text_dim, vdim=text_dim, batch_first=True)
+        self.mlp = nn.Sequential(nn.Linear(c, 2 * c), nn.GELU(), nn.Linear(2 * c, c))
+
+    def forward(self, x, text, text_mask):
+        B, C, H, W = x.shape
+        h = x.flatten(2).transpose(1, 2)                           # (B, HW, C)
+        n = self.norm1(h)
+        h = h + self.self_attn(n, n, n, need_weights=False)[0]
+        h = h + self.cross_attn(self.norm2(h), text, text, key_padding_mask=~text_mask, need_weights=False)[0]
+        h = h + self.mlp(self.norm3(h))
+        return h.transpose(1, 2).reshape(B, C, H, W)
+
+
+class NoiseModel(nn.Module):
+    """UNet with three levels (40x16 -> 20x8 -> 10x4); attention at the two lower levels."""
+
+    def __init__(self, cfg: DiffusionConfig, latent_channels: int, text_dim: int):
+        super().__init__()
+        c, e = cfg.width, 4 * cfg.width
+        c2 = 2 * c
+        self.time = nn.Sequential(nn.Linear(c, e), nn.SiLU(), nn.Linear(e, e))
+        self.null_text = nn.Parameter(torch.randn(1, 1, text_dim) * 0.02)
+        self.inp = nn.Conv2d(2 * latent_channels, c, 3, padding=1)
+        self.down1 = _ResBlock(c, c, e)
+        self.down2 = _ResBlock(c, c2, e)
+        self.attn2 = _AttentionBlock(c2, text_dim, cfg.heads)
+        self.down3 = _ResBlock(c2, c2, e)
+        self.attn3 = _AttentionBlock(c2, text_dim, cfg.heads)
+        self.mid = _ResBlock(c2, c2, e)
+        self.up3 = _ResBlock(2 * c2, c2, e)
+        self.uattn3 = _AttentionBlock(c2, text_dim, cfg.heads)
+        self.up2 = _ResBlock(2 * c2, c2, e)
+        self.uattn2 = _AttentionBlock(c2, text_dim, cfg.heads)
+        self.up1 = _ResBlock(c2 + c, c, e)
+        self.out = nn.Sequential(_norm(c), nn.SiLU(), nn.Conv2d(c, latent_channels, 3, padding=1))
+        nn.init.zeros_(self.out[-1].weight)
+        nn.init.zeros_(self.out[-1].bias)
+        self.width = c
+
+    def null_tokens(self, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """The null text: one learned token, everything else masked."""
+        tokens = torch.zeros(batch, TEXT_TOKENS, self.null_text.shape[-1])
+        tokens[:, :1] = self.null_text
+        mask = torch.zeros(batch, TEXT_TOKENS, dtype=torch.bool)
+        mask[:, 0] = True
+        return tokens, mask
+
+    def forward(self, z_k, k, first, text, text_mask):
+        """v-prediction for noisy latents z_k (B,C,40,16) at steps k given the first-frame latent and text."""
+        emb = self.time(timestep_embedding(k, self.width))
+        h1 = self.down1(self.inp(torch.cat([z_k, first], dim=1)), emb)             # 40 x 16
+        h2 = self.attn2(self.down2(F.avg_pool2d(h1, 2), emb), text, text_mask)      # 20 x 8
+        h3 = self.attn3(self.down3(F.avg_pool2d(h2, 2), emb), text, text_mask)      # 10 x 4
+        h = self.mid(h3, emb)
+        h = self.uattn3(self.up3(torch.cat([h, h3], 1), emb), text, text_mask)
+        h = F.interpolate(h, scale_factor=2, mode="nearest")
+        h = self.uattn2(self.up2(torch.cat([h, h2], 1), emb), text, text_mask)
+        h = F.interpolate(h, scale_factor=2, mode="nearest")
+        return self.out(self.up1(torch.cat([h, h1], 1), emb))
+
+
+class VideoDiffusion(nn.Module):
+    """The trained network, its EMA copy (used for sampling) and the latent standardisation."""
+
+    def __init__(self, cfg: DiffusionConfig, latent_channels: int, text_dim: int):
+        super().__init__()
+        self.cfg = cfg
+        self.net = NoiseModel(cfg, latent_channels, text_dim)
+        self.ema = copy.deepcopy(self.net).requires_grad_(False)
+        self.register_buffer("latent_mean", torch.zeros(1, latent_channels, 1, 1))
+        self.register_buffer("latent_std", torch.ones(1, latent_channels, 1, 1))
+        self.register_buffer("ema_updates", torch.zeros((), dtype=torch.long))
+
+    @torch.no_grad()
+    def update_ema(self) -> None:
+        """EMA with a warm-up (decay (1+n)/(10+n) early on), so short runs are not dominated by the init."""
+        n = int(self.ema_updates)
+        decay = min(self.cfg.ema, (1 + n) / (10 + n))
+        for e, p in zip(self.ema.parameters(), self.net.parameters()):
+            e.lerp_(p, 1 - decay)
+        self.ema_updates += 1
+
+    def standardise(self, z: torch.Tensor) -> torch.Tensor:
+        return (z - self.latent_mean) / self.latent_std
+
+    def unstandardise(self, z: torch.Tensor) -> torch.Tensor:
+        return z * self.latent_std + self.latent_mean
+
+    def loss(self, z0, first, text, text_mask, rng: np.random.Generator) -> torch.Tensor:
+        """min-SNR-weighted v-prediction loss on standardised latents; text dropped with p_uncond."""
+        B = len(z0)
+        k = torch.from_numpy(rng.integers(0, diffusion.K, B))
+        noise = torch.from_numpy(rng.standard_normal(z0.shape).astype(np.float32))
+        drop = torch.from_numpy(rng.random(B) < self.cfg.p_uncond)
+        null, null_mask = self.net.null_tokens(B)
+        text = torch.where(drop[:, None, None], null, text)
+        text_mask = torch.where(drop[:, None], null_mask, text_mask)
+        v = self.net(diffusion.q_sample(z0, k, noise), k, first, text, text_mask)
+        per_sample = ((v - diffusion.v_target(z0, k, noise)) ** 2).mean(dim=(1, 2, 3))
+        return (diffusion.min_snr_weight(k) * per_sample).mean()
+
+    def denoiser(self, first, text, text_mask) -> diffusion.Denoiser:
+        """(eps_uncond, eps_cond) from the EMA network, both in one batched call."""
+        B = len(first)
+        null, null_mask = self.ema.null_tokens(B)
+
+        def denoise(z_k, k):
+            v = self.ema(torch.cat([z_k, z_k]), torch.cat([k, k]), torch.cat([first, first]),
+                         torch.cat([null, text]), torch.cat([null_mask, text_mask]))
+            eps = diffusion.eps_from_v(torch.cat([z_k, z_k]), torch.cat([k, k]), v)
+            return eps[:B], eps[B:]
+        return denoise
+
+
+# --- text ------------------------------------------------------------------------------------------
+class SubgoalTokens:
+    """Frozen per-word LM states of each distinct subgoal, computed once and looked up by string."""
+
+    def __init__(self, lm: LanguageModel):
+        self.lm, self.table = lm, {}
+
+    def __call__(self, texts: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
+        missing = [t for t in dict.fromkeys(texts) if t not in self.table]
+        if missing:
+            states, mask = self.lm.encode_tokens(missing, TEXT_TOKENS)
+            self.table.update({t: (s, m) for t, s, m in zip(missing, states, mask)})
+        pairs = [self.table[t] for t in texts]
+        return torch.stack([s for s, _ in pairs]), torch.stack([m for _, m in pairs])
+
+
+def _identity(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: LanguageModel) -> dict:
+    """The config plus exactly which autoencoder and text encoder the model was trained on."""
+    return {**asdict(cfg), "autoencoder": fingerprint(autoencoder), "text_encoder": fingerprint(lm)}
+
+
+def train_diffusion(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: LanguageModel,
+                    minutes: float | None = None, workers: int = 1, cache: ArtifactCache | None = None) -> TrainResult:
+    """Train (or resume / load) eps_phi on the latents of D_video."""
+    torch.manual_seed(cfg.seed)
+    model = VideoDiffusion(cfg, autoencoder.cfg.latent_channels, lm.cfg.dim)
+
+    def make_loss(net):
+        data = encode_video_dataset(autoencoder, cfg.env, cfg.train_tasks, cfg.seed, workers, cache)
+        net.latent_mean.copy_(data["mean"])
+        net.latent_std.copy_(data["std"])
+        z, first = net.standardise(data["z"]), net.standardise(data["first"])
+        tokens, mask = SubgoalTokens(lm)(data["subgoals"])
+
+        def loss_fn(net, rng):
+            idx = torch.from_numpy(rng.integers(0, len(z), cfg.batch_size))
+            return net.loss(z[idx], first[idx], tokens[idx], mask[idx], rng)
+        return loss_fn
+
+    cache = cache or ArtifactCache()
+    identity = _identity(cfg, autoencoder, lm)
+
+    def after_step(net: VideoDiffusion) -> None:
+        net.update_ema()
+        if int(net.ema_updates) % cfg.snapshot_every == 0:
+            cache.save("video_diffusion.snapshot", {**identity, "step": int(net.ema_updates)}, CODE_VERSION,
+                       {k: v for k, v in net.state_dict().items() if not k.startswith("net.")})
+
+    return train_resumable("video_diffusion", identity, CODE_VERSION, model, make_loss, cfg.steps, cfg.lr, 0.0,
+                           cfg.seed, minutes, cache, after_step=after_step)
+
+
+def snapshots(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: LanguageModel,
+              cache: ArtifactCache | None = None) -> dict[int, VideoDiffusion]:
+    """The EMA snapshots saved so far during training, by step (for the accuracy-vs-time curve)."""
+    cache = cache or ArtifactCache()
+    identity, found = _identity(cfg, autoencoder, lm), {}
+    for step in range(cfg.snapshot_every, cfg.steps + 1, cfg.snapshot_every):
+        state = cache.load("video_diffusion.snapshot", {**identity, "step": step}, CODE_VERSION)
+        if state is not None:
+            model = VideoDiffusion(cfg, autoencoder.cfg.latent_channels, lm.cfg.dim)
+            model.load_state_dict({**state, **_net_from_ema(state)}, strict=True)
+            found[step] = model.eval()
+    return found
+
+
+def _net_from_ema(state: dict) -> dict:
+    return {"net." + k[4:]: v for k, v in state.items() if k.startswith("ema.")}
+
+
+# --- release ------------------------------------------------------------------------------------------
+def weights_name(env: str) -> str:
+    return f"video_diffusion-{env}"
+
+
+def retrain_command(env: str) -> str:
+    return f"python -m hip_lite train video-diffusion --env {env} --scale full --release"
+
+
+def release(result: TrainResult, autoencoder: TriplaneAutoencoder, lm: LanguageModel) -> None:
+    """Only the EMA network ships (it is what samples); the raw one stays in the training cache."""
+    model = result.model
+    state = {k: v for k, v in model.state_dict().items() if not k.startswith("net.")}
+    save_weights(weights_name(model.cfg.env), state, _identity(model.cfg, autoencoder, lm),
+                 retrain_command=retrain_command(model.cfg.env), training_curve=result.log.curve(),
+                 full_precision=("latent_mean", "latent_std"), training_seconds=round(result.log.seconds[-1], 1))
+
+
+def load_released(env: str, autoencoder: TriplaneAutoencoder, lm: LanguageModel) -> VideoDiffusion:
+    cfg = diffusion_config(env, "full")
+    model = VideoDiffusion(cfg, autoencoder.cfg.latent_channels, lm.cfg.dim)
+    state = load_weights(weights_name(env), _identity(cfg, autoencoder, lm), retrain_command(env))
+    model.load_state_dict({**state, **_net_from_ema(state)})
+    return model.eval()

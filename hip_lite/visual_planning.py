@@ -1,0 +1,115 @@
+"""Visual planning assembled: v_enc + eps_phi + g_psi + the frozen text encoder -> a video plan.
+
+`VideoPlanner.plan(observations, subgoals)` samples tau_x ~ p_phi(tau_x | w, x_1) with guided DDIM
+(diffusion.ddim_sample) and decodes it; `evaluate_plans` measures plans on unseen-task subgoals in
+the simulator: FVD-proxy and final-frame error against the oracle's trajectory from the same start,
+and whether the inverse dynamics, following the plan, actually achieves the subgoal.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from hip_lite import diffusion
+from hip_lite.envs import get_domain
+from hip_lite.oracle import oracle_states
+from hip_lite.robot import actions_from_states
+from hip_lite.scales import FRAMES_PER_SUBGOAL
+from hip_lite.trajectory_classifier import TrajectoryClassifier
+from hip_lite.video_autoencoder import TriplaneAutoencoder, tiled_first_frames
+from hip_lite.video_diffusion import SubgoalTokens, VideoDiffusion
+
+
+class VideoPlanner:
+    def __init__(self, autoencoder: TriplaneAutoencoder, model: VideoDiffusion, tokens: SubgoalTokens,
+                 classifier: TrajectoryClassifier | None = None, omega: float = 4.0, omega_prime: float = 1.0,
+                 steps: int = 25):
+        self.autoencoder, self.model, self.tokens, self.classifier = autoencoder, model, tokens, classifier
+        self.omega, self.omega_prime, self.steps = omega, omega_prime, steps
+
+    @classmethod
+    def released(cls, env: str, **kwargs) -> "VideoPlanner":
+        """The released full-scale models for `env`."""
+        from hip_lite import language, trajectory_classifier, video_autoencoder, video_diffusion
+
+        lm = language.load_released()
+        autoencoder = video_autoencoder.load_released(env)
+        model = video_diffusion.load_released(env, autoencoder, lm)
+        classifier = trajectory_classifier.load_released(env, autoencoder)
+        return cls(autoencoder, model, SubgoalTokens(lm), classifier, **kwargs)
+
+    def sample_latents(self, observations: np.ndarray, subgoals: list[str], seed: int = 0,
+                       omega: float | None = None, omega_prime: float | None = None,
+                       steps: int | None = None) -> torch.Tensor:
+        """Standardised latents z_0 (B, C, 40, 16) for first frames (B,H,W,3) and subgoal texts."""
+        omega = self.omega if omega is None else omega
+        omega_prime = self.omega_prime if omega_prime is None else omega_prime
+        first = self.model.standardise(self.autoencoder.encode_numpy(
+            tiled_first_frames(observations[:, None])))
+        text, mask = self.tokens(list(subgoals))
+        log_prob = None if self.classifier is None else self.classifier.log_prob
+        return diffusion.ddim_sample(self.model.denoiser(first, text, mask), tuple(first.shape), steps or self.steps,
+                                     omega, log_prob, omega_prime, torch.Generator().manual_seed(seed))
+
+    def plan(self, observations: np.ndarray, subgoals: list[str], seed: int = 0, **kwargs) -> np.ndarray:
+        """uint8 video plans (B,T,H,W,3); frame 0 is the real observation the plan starts from."""
+        z = self.sample_latents(observations, subgoals, seed, **kwargs)
+        videos = self.autoencoder.decode_numpy(self.model.unstandardise(z))
+        videos[:, 0] = observations
+        return videos
+
+
+# --- evaluation on unseen subgoals ------------------------------------------------------------------------
+@dataclass
+class SubgoalCase:
+    """One subgoal from an unseen task, started from the state the oracle's plan reaches."""
+    task_index: int
+    subgoal: str
+    observation: np.ndarray      # x_1 (H,W,3)
+    oracle_video: np.ndarray     # the oracle's rendered trajectory (T,H,W,3)
+    snapshot: dict               # simulator state at x_1
+
+
+def unseen_subgoal_cases(env_name: str, n_tasks: int, seed: int = 0, split: str = "unseen",
+                         T: int = FRAMES_PER_SUBGOAL) -> tuple[object, list[SubgoalCase]]:
+    """Every subgoal of `n_tasks` tasks with its start state and the oracle's trajectory; returns (env, cases)."""
+    domain = get_domain(env_name)
+    env = domain.make_env()
+    cases = []
+    for index, task in enumerate(domain.sample_tasks(split, n_tasks, seed)):
+        obs = env.reset(task)
+        while (subgoal := env.next_subgoal()) is not None:
+            snap = env.snapshot()
+            video = np.stack([obs] + env.execute(actions_from_states(oracle_states(env, subgoal, T))))
+            cases.append(SubgoalCase(index, subgoal, obs, video, snap))
+            obs = video[-1]
+    return env, cases
+
+
+def follow_plans(env, cases: list[SubgoalCase], plans: np.ndarray, inverse_dynamics) -> np.ndarray:
+    """Whether p_psi's actions from each plan, executed from the case's start state, achieve its subgoal."""
+    done = []
+    for case, plan in zip(cases, plans):
+        env.restore(case.snapshot)
+        env.execute(inverse_dynamics.predict_actions(plan), render=False)
+        done.append(env.subgoal_done(case.subgoal))
+    return np.array(done)
+
+
+def plan_cases(planner: VideoPlanner, cases: list[SubgoalCase], batch: int = 16, seed: int = 0,
+               **kwargs) -> tuple[np.ndarray, float]:
+    """Plans for every case and the sampling time per plan (s)."""
+    began, plans = time.perf_counter(), []
+    for i in range(0, len(cases), batch):
+        chunk = cases[i:i + batch]
+        plans.append(planner.plan(np.stack([c.observation for c in chunk]), [c.subgoal for c in chunk],
+                                  seed=seed + i, **kwargs))
+    return np.concatenate(plans), (time.perf_counter() - began) / len(cases)
+
+
+def final_frame_error(plans: np.ndarray, truths: np.ndarray) -> float:
+    """Mean absolute pixel error (0-255) between each plan's last frame and the oracle's."""
+    return float(np.abs(plans[:, -1].astype(np.float32) - truths[:, -1].astype(np.float32)).mean())

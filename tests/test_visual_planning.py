@@ -1,0 +1,138 @@
+"""Visual planning: tri-plane shapes, the noise schedule, guidance, g_psi's corruption, the FVD-proxy."""
+import numpy as np
+import pytest
+import torch
+
+from hip_lite import diffusion
+from hip_lite.trajectory_classifier import TrajectoryClassifier, TrajectoryClassifierConfig, swap_neighbours
+from hip_lite.video_autoencoder import AutoencoderConfig, TriplaneAutoencoder, reconstruction_loss, to_unit
+from hip_lite.video_diffusion import DiffusionConfig, VideoDiffusion
+from hip_lite.video_metrics import frechet_distance
+
+
+@pytest.fixture(scope="module")
+def autoencoder():
+    torch.manual_seed(0)
+    return TriplaneAutoencoder(AutoencoderConfig(width=8)).eval()
+
+
+def test_triplane_shapes(autoencoder):
+    video = torch.randint(0, 256, (2, 16, 48, 64, 3), dtype=torch.uint8)
+    z = autoencoder.encode(video)
+    assert tuple(z.shape) == (2, 4, 12 + 16 + 12, 16)    # [z^T: 12x16, z^H: T x 16, z^W: 12 x T]
+    z_t, z_h, z_w = autoencoder.unpack(z)
+    assert (tuple(z_t.shape[2:]), tuple(z_h.shape[2:]), tuple(z_w.shape[2:])) == ((12, 16), (16, 16), (12, 16))
+    assert torch.equal(autoencoder.pack([z_t, z_h, z_w]), z)
+    assert tuple(autoencoder.decode(z).shape) == (2, 16, 3, 48, 64)
+    assert reconstruction_loss(to_unit(video), to_unit(video)).item() == 0.0
+
+
+def test_triplane_needs_equal_widths(autoencoder):
+    with pytest.raises(ValueError, match="T == W'"):
+        autoencoder.pack([torch.zeros(1, 4, 12, 16), torch.zeros(1, 4, 16, 16), torch.zeros(1, 4, 12, 8)])
+
+
+def test_triplane_planes_see_their_axes(autoencoder):
+    """z^T ignores frame order only up to the temporal mixing; z^H and z^W must change when frames are swapped."""
+    video = torch.randint(0, 256, (1, 16, 48, 64, 3), dtype=torch.uint8)
+    swapped = video[:, torch.tensor([1, 0] + list(range(2, 16)))]
+    _, h1, w1 = autoencoder.unpack(autoencoder.encode(video))
+    _, h2, w2 = autoencoder.unpack(autoencoder.encode(swapped))
+    assert not torch.allclose(h1[:, :, :2], h2[:, :, :2]) and not torch.allclose(w1[..., :2], w2[..., :2])
+
+
+def test_noise_schedule_identities():
+    k = torch.arange(diffusion.K)
+    a = diffusion.alpha_bar(k)
+    assert a[0] > 0.999 and a[-1] < 1e-3 and torch.all(a[1:] <= a[:-1])
+    z0, noise = torch.randn(8, 4, 40, 16), torch.randn(8, 4, 40, 16)
+    ks = torch.randint(0, diffusion.K, (8,))
+    z_k = diffusion.q_sample(z0, ks, noise)
+    v = diffusion.v_target(z0, ks, noise)
+    eps = diffusion.eps_from_v(z_k, ks, v)
+    assert torch.allclose(eps, noise, atol=1e-4)
+    low = ks < 900   # at the noisiest steps z_0 = (z_k - ...) / sqrt(abar) amplifies float error
+    assert torch.allclose(diffusion.z0_from_eps(z_k, ks, eps)[low], z0[low], atol=1e-3)
+    w = diffusion.min_snr_weight(k)
+    assert torch.all(w > 0) and torch.all(w <= 1)
+
+
+def test_cfg_combination():
+    unc, cond = torch.randn(3, 5), torch.randn(3, 5)
+    assert torch.equal(diffusion.cfg_combine(unc, cond, 0.0), unc)
+    assert torch.allclose(diffusion.cfg_combine(unc, cond, 1.0), cond)
+    assert torch.allclose(diffusion.cfg_combine(unc, cond, 4.0), unc + 4 * (cond - unc))
+
+
+def _point_mass_denoiser(target: torch.Tensor):
+    """The exact eps for data that is always `target`: eps = (z_k - sqrt(abar) target) / sqrt(1 - abar)."""
+    def denoise(z_k, k):
+        a = diffusion.alpha_bar(k).reshape(-1, *([1] * (z_k.dim() - 1)))
+        eps = (z_k - a.sqrt() * target) / (1 - a).sqrt()
+        return eps, eps
+    return denoise
+
+
+def test_ddim_recovers_a_point_mass():
+    target = torch.full((2, 4, 40, 16), 0.7)
+    out = diffusion.ddim_sample(_point_mass_denoiser(target), tuple(target.shape), steps=10,
+                                generator=torch.Generator().manual_seed(0))
+    assert torch.allclose(out, target, atol=1e-3)
+
+
+def test_guidance_with_zero_weight_equals_the_unguided_sampler():
+    target = torch.zeros(2, 4, 40, 16)
+    noise = torch.randn(2, 4, 40, 16, generator=torch.Generator().manual_seed(1))
+
+    def log_prob(z, k):   # a classifier preferring latents near +1
+        return -((z - 1.0) ** 2).flatten(1).sum(1)
+    common = dict(shape=tuple(target.shape), steps=5, noise=noise)
+    plain = diffusion.ddim_sample(_point_mass_denoiser(target), **common)
+    zero = diffusion.ddim_sample(_point_mass_denoiser(target), log_prob=log_prob, omega_prime=0.0, **common)
+    guided = diffusion.ddim_sample(_point_mass_denoiser(target), log_prob=log_prob, omega_prime=0.05, **common)
+    assert torch.equal(plain, zero)
+    assert log_prob(guided, None).mean() > log_prob(plain, None).mean()   # the gradient pulls toward +1
+
+
+def test_ddim_rejects_bad_step_counts():
+    with pytest.raises(ValueError, match="DDIM steps"):
+        diffusion.ddim_timesteps(0)
+
+
+def test_noise_model_shapes_and_null_text():
+    cfg = DiffusionConfig(width=16, heads=2)
+    model = VideoDiffusion(cfg, latent_channels=4, text_dim=32)
+    z, first = torch.randn(3, 4, 40, 16), torch.randn(3, 4, 40, 16)
+    text, mask = torch.randn(3, 12, 32), torch.ones(3, 12, dtype=torch.bool)
+    out = model.net(z, torch.tensor([0, 500, 999]), first, text, mask)
+    assert out.shape == z.shape
+    null, null_mask = model.net.null_tokens(3)
+    assert null_mask.sum(1).tolist() == [1, 1, 1]
+    eps_unc, eps_cond = model.denoiser(first, text, mask)(z, torch.tensor([10, 10, 10]))
+    assert eps_unc.shape == eps_cond.shape == z.shape
+    loss = model.loss(z, first, text, mask, np.random.default_rng(0))
+    assert loss.ndim == 0 and torch.isfinite(loss)
+
+
+def test_swap_neighbours_is_a_local_permutation():
+    video = np.arange(16)[:, None, None, None] * np.ones((16, 2, 2, 3), dtype=np.int64)
+    out = swap_neighbours(video, np.random.default_rng(0))
+    order = out[:, 0, 0, 0]
+    assert sorted(order.tolist()) == list(range(16)) and order.tolist() != list(range(16))
+    assert np.abs(order - np.arange(16)).max() <= 5   # frames only move locally
+
+
+def test_trajectory_classifier_shapes():
+    model = TrajectoryClassifier(TrajectoryClassifierConfig(width=8), 4, (12, 16, 12))
+    z = torch.randn(5, 4, 40, 16, requires_grad=True)
+    k = torch.zeros(5, dtype=torch.long)
+    assert model(z, k).shape == (5,)
+    grad, = torch.autograd.grad(model.log_prob(z, k).sum(), z)
+    assert grad.shape == z.shape and torch.all(model.log_prob(z, k) <= 0)
+
+
+def test_frechet_distance():
+    rng = np.random.default_rng(0)
+    a = rng.standard_normal((400, 4))
+    assert frechet_distance(a, a) == pytest.approx(0.0, abs=1e-8)
+    assert frechet_distance(a, a + np.array([3.0, 0, 0, 0])) == pytest.approx(9.0, rel=1e-6)

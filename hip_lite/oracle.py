@@ -27,31 +27,21 @@ def allot_steps(lengths: list[float], transitions: int) -> list[int]:
 
 
 def waypoint_states(env: TabletopEnv, waypoints: list[Waypoint], T: int) -> np.ndarray:
-    """States s_1..s_T (T, 7): s_1 is the current state, then straight tip lines between waypoints.
-
-    Where the suction switches (grasp or release) the arm dwells one step at the waypoint, as a real
-    vacuum gripper waits for the seal to build or break. A single frame cannot show a switch that
-    happens between two nearly identical frames, so p_psi may predict it one frame late; the dwell
-    keeps the tip in place for that frame, and the late switch still grasps or releases at the target.
-    """
+    """States s_1..s_T (T, 7): s_1 is the current state, then straight tip lines between waypoints."""
     robot = env.robot
     q = robot.joint_angles()
     start = robot.tip_pose()[0]
     points = [start] + [np.asarray(w.position) for w in waypoints]
     lengths = [float(np.linalg.norm(b - a)) for a, b in zip(points[:-1], points[1:])]
-    switches = [w.suction != before for w, before in
-                zip(waypoints, [robot.suction_on] + [w.suction for w in waypoints[:-1]])]
     states = [robot.state()]
     suction = robot.suction_on
-    for seg, n in enumerate(allot_steps(lengths, T - 1 - sum(switches))):
+    for seg, n in enumerate(allot_steps(lengths, T - 1)):
         a, b = points[seg], points[seg + 1]
         for k in range(1, n + 1):
             q = robot.ik(a + (b - a) * k / n, q)
             on = waypoints[seg].suction if k == n else suction
             states.append(np.append(q, float(on)))
         suction = waypoints[seg].suction
-        if switches[seg]:
-            states.append(states[-1].copy())  # dwell: same joints, suction already switched
     return np.array(states)
 
 

@@ -29,6 +29,10 @@ SUCTION_OFFSET = 0.06      # suction-cup tip below the flange (m)
 SUCTION_RANGE = 0.012      # "close" attaches the object whose surface is this near the tip (m)
 DOWN = p.getQuaternionFromEuler((math.pi, 0.0, 0.0))   # tool z-axis pointing at the table
 _LINK_COLORS = ("0.92 0.92 0.94 1", "0.55 0.57 0.62 1")  # joint housings, links
+# The wrist housing lights up while the vacuum is on, like a suction gripper's status light. Without
+# it the state is not observable from one frame: the cup touching a block looks the same when it is
+# about to grasp (on) and when it has just released (off), and p_psi predicts states from single frames.
+SUCTION_ON_RGBA = (0.55, 1.0, 0.0, 1.0)
 
 
 def actions_from_states(states: np.ndarray) -> np.ndarray:
@@ -139,6 +143,7 @@ class XArm6:
         self.upper = np.array([i[9] for i in info])
         self.suction_on = False
         self._grasp: tuple[int, int, int] | None = None  # (constraint id, body, link)
+        self._wrist = self.joints[-1]                    # link6, whose housing shows the suction state
 
     # --- state -------------------------------------------------------------------------------
     def joint_angles(self) -> np.ndarray:
@@ -214,10 +219,10 @@ class XArm6:
     def set_suction(self, on: bool, candidates: list[int]) -> None:
         """Suction on: attach the nearest candidate in reach (retried every step while nothing is held); off: release."""
         if on and self._grasp is None:  # vacuum on and nothing held: grip whatever touches the cup
-            self.suction_on = True
+            self._set_vacuum(True)
             self._attach(candidates)
         elif not on and self.suction_on:
-            self.suction_on = False
+            self._set_vacuum(False)
             if self._grasp is not None:
                 p.removeConstraint(self._grasp[0], physicsClientId=self.client)
                 self._grasp = None
@@ -231,10 +236,17 @@ class XArm6:
         if self._grasp is not None:
             p.removeConstraint(self._grasp[0], physicsClientId=self.client)
             self._grasp = None
-        self.suction_on, grasp = snap
+        self._set_vacuum(snap[0])
+        grasp = snap[1]
         if grasp is not None:
             body, link, (rel_pos, rel_orn) = grasp
             self._constrain(body, link, rel_pos, rel_orn)
+
+    def _set_vacuum(self, on: bool) -> None:
+        if on != self.suction_on:
+            rgba = SUCTION_ON_RGBA if on else tuple(float(c) for c in _LINK_COLORS[0].split())
+            p.changeVisualShape(self.body, self._wrist, rgbaColor=rgba, physicsClientId=self.client)
+        self.suction_on = on
 
     def _attach(self, candidates: list[int]) -> None:
         best = None

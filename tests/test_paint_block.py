@@ -188,16 +188,3 @@ def test_unknown_env_lists_valid_names():
     with pytest.raises(ValueError, match="valid envs: paint-block"):
         get_domain("kitchen")
 
-
-def test_oracle_dwells_at_each_suction_switch(paint_block, paint_env):
-    """Grasp and release: the state after a switch repeats once (same joints, same suction), so a switch
-    that p_psi predicts one frame late still happens at the waypoint."""
-    from hip_lite.oracle import oracle_states
-
-    paint_env.reset(paint_block.sample_tasks("unseen", 1, 0)[0])
-    states = oracle_states(paint_env, paint_env.next_subgoal(), 16)
-    assert len(states) == 16
-    switches = [t for t in range(1, 16) if states[t, 6] != states[t - 1, 6]]
-    assert len(switches) == 2                                # grasp, then release
-    for t in switches:
-        assert np.array_equal(states[t], states[t + 1])

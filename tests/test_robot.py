@@ -67,3 +67,24 @@ def test_ik_reaches_the_workspace_corners(paint_env, paint_block):
     for target in [(0.25, -0.27, 0.03), (0.25, 0.27, 0.03), (0.58, -0.27, 0.03), (0.58, 0.27, 0.03)]:
         q = robot.ik(target, robot.joint_angles())
         np.testing.assert_allclose(robot.fk_tip(q), target, atol=3e-3)
+
+
+def test_the_wrist_shows_the_suction_state(paint_block, paint_env):
+    """The state must be visible in one frame: the wrist lights up while the vacuum is on, also after restore."""
+    from hip_lite.robot import SUCTION_ON_RGBA
+
+    paint_env.reset(paint_block.sample_tasks("seen", 1, 0)[0])
+    robot = paint_env.robot
+
+    def wrist_rgba():
+        shapes = p.getVisualShapeData(robot.body, physicsClientId=paint_env.client)
+        return [tuple(s[7]) for s in shapes if s[1] == robot.joints[-1]]
+    off = wrist_rgba()
+    assert off and SUCTION_ON_RGBA not in off
+    frame_off = paint_env.observe()
+    snap = paint_env.snapshot()
+    paint_env.step(np.append(np.zeros(6), 1.0), render=False)
+    assert all(np.allclose(c, SUCTION_ON_RGBA) for c in wrist_rgba())
+    assert np.abs(paint_env.observe().astype(int) - frame_off).sum() > 0     # and the camera sees it
+    paint_env.restore(snap)
+    assert np.allclose(wrist_rgba(), off) and np.array_equal(paint_env.observe(), frame_off)

@@ -148,6 +148,14 @@ class LanguageModel(nn.Module):
         return torch.stack(out)
 
     @torch.no_grad()
+    def encode_summary(self, texts: list[str]) -> torch.Tensor:
+        """The hidden state at <sep> after `<bos> text <sep>`, (N, dim): what the LM knows about a goal
+        when it is about to write the next subgoal (which colour plays which role), which mean pooling
+        blurs."""
+        self.eval()
+        return torch.stack([self.hidden(torch.tensor([self.prompt(text)]))[0, -1] for text in texts])
+
+    @torch.no_grad()
     def encode_tokens(self, texts: list[str], length: int = 12) -> tuple[torch.Tensor, torch.Tensor]:
         """Per-word frozen hidden states for cross-attention: (N, length, dim) and a (N, length) valid mask.
 

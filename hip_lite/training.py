@@ -55,10 +55,12 @@ class TrainResult:
     done: bool       # False when --minutes ran out first; rerun to continue
 
 
-def lr_at(step: int, steps: int, lr: float, warmup: int = 100) -> float:
-    """Linear warm-up, then cosine decay to 10% of `lr`."""
+def lr_at(step: int, steps: int, lr: float, warmup: int = 100, decay: bool = True) -> float:
+    """Linear warm-up, then cosine decay to 10% of `lr` (or constant, for runs that may be extended)."""
     if step < warmup:
         return lr * (step + 1) / warmup
+    if not decay:
+        return lr
     progress = (step - warmup) / max(1, steps - warmup)
     return lr * (0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * min(progress, 1.0))))
 
@@ -70,16 +72,21 @@ def train_resumable(name: str, config: Any, code_version: str, model: torch.nn.M
                     make_loss: Callable[[torch.nn.Module], LossFn],
                     steps: int, lr: float, weight_decay: float = 0.01, seed: int = 0,
                     minutes: float | None = None, cache: ArtifactCache | None = None,
-                    after_step: Callable[[torch.nn.Module], None] | None = None) -> TrainResult:
+                    after_step: Callable[[torch.nn.Module], None] | None = None,
+                    extendable: bool = False) -> TrainResult:
     """Train `model` for `steps` AdamW steps of `loss(model, rng)`, resuming from the cache.
 
     `make_loss(model)` loads the data (and may set data-derived buffers such as normalisation
     statistics); it is only called when there is training left to do, so loading a finished
     model never touches its dataset. `after_step(model)` runs after each optimiser step (an EMA update).
+
+    `extendable`: `steps` is a budget, not part of the model's identity (leave it out of `config`);
+    the learning rate stays constant after warm-up, and a later call with more steps continues the
+    finished run instead of starting over (the video model trains for hours, over several sessions).
     """
     cache = cache or ArtifactCache()
     final = cache.load(name, config, code_version)
-    if final is not None:
+    if final is not None and (not extendable or len(final["log"].steps) >= steps):
         model.load_state_dict(final["model"])
         return TrainResult(model.eval(), final["log"], True)
     loss_fn = make_loss(model)
@@ -103,7 +110,7 @@ def train_resumable(name: str, config: Any, code_version: str, model: torch.nn.M
     step = start_step
     for step in bar:
         for group in optimizer.param_groups:
-            group["lr"] = lr_at(step, steps, lr)
+            group["lr"] = lr_at(step, steps, lr, decay=not extendable)
         loss = loss_fn(model, np.random.default_rng([seed, step]))
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -122,5 +129,7 @@ def train_resumable(name: str, config: Any, code_version: str, model: torch.nn.M
             model.eval()
             return TrainResult(model, log, False)
     model.eval()
+    if extendable:
+        save_checkpoint(steps)   # what a longer run continues from
     cache.save(name, config, code_version, {"model": model.state_dict(), "log": log})
     return TrainResult(model, log, True)

@@ -46,13 +46,11 @@ def _video_autoencoder(env: str, scale: str, minutes: float | None, workers: int
 
 
 def _frozen_video_inputs(env: str, scale: str):
-    """The autoencoder and LM a video model builds on: released at full scale, trained quickly at ci."""
+    """The autoencoder and LM a video model builds on: always the released ones, at every scale, since
+    a model trained on a briefly trained autoencoder's latents has nothing to learn from."""
     from hip_lite import language, video_autoencoder as vae
 
-    if get_scale(scale).name == "full":
-        return vae.load_released(env), language.load_released()
-    return (vae.train_autoencoder(vae.autoencoder_config(env, scale)).model,
-            language.train_language_model(language.language_model_config(scale)).model)
+    return vae.load_released(env), language.load_released()
 
 
 def _video_diffusion(env: str, scale: str, minutes: float | None, workers: int, release: bool) -> TrainResult:

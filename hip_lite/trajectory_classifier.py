@@ -46,7 +46,7 @@ def trajectory_classifier_config(env: str, scale: str) -> TrajectoryClassifierCo
     full = TrajectoryClassifierConfig(env=env)
     if get_scale(scale).name == "full":
         return full
-    return replace(full, train_tasks=get_scale(scale).train_tasks, steps=150)
+    return replace(full, train_tasks=get_scale(scale).train_tasks, steps=150, batch_size=64)
 
 
 def swap_neighbours(video: np.ndarray, rng: np.random.Generator, swaps: int = SWAPS) -> np.ndarray:

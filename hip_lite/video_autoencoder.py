@@ -15,6 +15,9 @@ numbers per video against 12,288 for per-frame latents of the same resolution.
 
 Loss: L1 on pixels plus L1 on image gradients and on frame differences, a perceptual-style term
 that needs no downloaded network and weights edges and motion (the moving arm is what a plan is about).
+Pixels that differ from the table's colour weigh 5x: the arm, blocks and bowls cover a few percent of
+the image, and with a plain L1 the autoencoder first learns an empty table and only slowly the rest
+(measured: after 1,000 steps it drew no arm and no blocks at all).
 """
 from __future__ import annotations
 
@@ -31,7 +34,7 @@ from hip_lite.scales import FRAMES_PER_SUBGOAL, get_scale
 from hip_lite.training import TrainResult, train_resumable
 from hip_lite.weights import fingerprint, load_weights, save_weights
 
-CODE_VERSION = "video-autoencoder-1"
+CODE_VERSION = "video-autoencoder-2"  # 2: foreground-weighted loss
 
 
 @dataclass(frozen=True)
@@ -40,8 +43,8 @@ class AutoencoderConfig:
     train_tasks: int = 1000
     T: int = FRAMES_PER_SUBGOAL
     width: int = 24            # channels of the first conv stage; the volume has 2 * width (0.7 s/step at 24, 1.2 at 32)
-    latent_channels: int = 4   # C, as in the paper
-    steps: int = 3000
+    latent_channels: int = 8   # C (paper: 4, for a 4,384-number latent at T = 50; ours holds 5,120 at T = 16)
+    steps: int = 5000          # a budget (raise it and rerun to train on); at 1,800 the arm was a faint ghost
     batch_size: int = 4        # videos per step (x T frames)
     lr: float = 5e-4
     seed: int = 0
@@ -51,7 +54,7 @@ def autoencoder_config(env: str, scale: str) -> AutoencoderConfig:
     full = AutoencoderConfig(env=env)
     if get_scale(scale).name == "full":
         return full
-    return replace(full, train_tasks=get_scale(scale).train_tasks, steps=150, width=16)
+    return replace(full, train_tasks=get_scale(scale).train_tasks, steps=60, width=16)
 
 
 def to_unit(video: torch.Tensor) -> torch.Tensor:
@@ -175,12 +178,24 @@ class TriplaneAutoencoder(nn.Module):
         return np.concatenate([to_uint8(self.decode(z[i:i + batch])) for i in range(0, len(z), batch)])
 
 
+FOREGROUND_WEIGHT = 5.0
+
+
+def foreground_weights(target: torch.Tensor) -> torch.Tensor:
+    """(B,T,1,H,W): 1 on the table, up to FOREGROUND_WEIGHT where a pixel differs from the table's colour
+    (each video's median colour, since the table fills most of the image)."""
+    background = target.flatten(3).median(dim=3).values.median(dim=1).values       # (B, 3)
+    distance = (target - background[:, None, :, None, None]).abs().mean(dim=2, keepdim=True)
+    return 1 + (FOREGROUND_WEIGHT - 1) * (distance / 0.15).clamp(max=1.0)
+
+
 def reconstruction_loss(recon: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """L1 on pixels + L1 on x/y image gradients + L1 on frame differences (all (B,T,3,H,W))."""
+    """Foreground-weighted L1 on pixels + L1 on x/y image gradients + L1 on frame differences ((B,T,3,H,W))."""
     def grads(v):
         return (v[..., 1:, :] - v[..., :-1, :], v[..., :, 1:] - v[..., :, :-1], v[:, 1:] - v[:, :-1])
     structure = sum(F.l1_loss(a, b) for a, b in zip(grads(recon), grads(target)))
-    return F.l1_loss(recon, target) + structure
+    w = foreground_weights(target)
+    return (w * (recon - target).abs()).mean() / w.mean() + structure
 
 
 def train_autoencoder(cfg: AutoencoderConfig, minutes: float | None = None, workers: int = 1,
@@ -198,8 +213,13 @@ def train_autoencoder(cfg: AutoencoderConfig, minutes: float | None = None, work
             return reconstruction_loss(net(batch), to_unit(batch))
         return loss_fn
 
-    return train_resumable("video_autoencoder", asdict(cfg), CODE_VERSION, model, make_loss, cfg.steps,
-                           cfg.lr, 0.0, cfg.seed, minutes, cache)
+    return train_resumable("video_autoencoder", _identity(cfg), CODE_VERSION, model, make_loss, cfg.steps,
+                           cfg.lr, 0.0, cfg.seed, minutes, cache, extendable=True)
+
+
+def _identity(cfg: AutoencoderConfig) -> dict:
+    """The config less the step budget: a longer run continues a finished one."""
+    return {k: v for k, v in asdict(cfg).items() if k != "steps"}
 
 
 # --- D_video in latent space (what the diffusion model and g_psi train on) ------------------------
@@ -235,12 +255,12 @@ def retrain_command(env: str) -> str:
 
 def release(result: TrainResult) -> None:
     cfg = result.model.cfg
-    save_weights(weights_name(cfg.env), result.model.state_dict(), asdict(cfg), retrain_command=retrain_command(cfg.env),
+    save_weights(weights_name(cfg.env), result.model.state_dict(), _identity(cfg), retrain_command=retrain_command(cfg.env),
                  training_curve=result.log.curve(), training_seconds=round(result.log.seconds[-1], 1))
 
 
 def load_released(env: str) -> TriplaneAutoencoder:
     cfg = autoencoder_config(env, "full")
     model = TriplaneAutoencoder(cfg)
-    model.load_state_dict(load_weights(weights_name(env), asdict(cfg), retrain_command(env)))
+    model.load_state_dict(load_weights(weights_name(env), _identity(cfg), retrain_command(env)))
     return model.eval()

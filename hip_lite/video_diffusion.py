@@ -43,11 +43,11 @@ class DiffusionConfig:
                                # parameters, ~0.9 s per step of 32 on one core (64: 3.1M, 1.5 s)
     heads: int = 4
     p_uncond: float = 0.1      # probability of the null text token in training
-    steps: int = 30000
+    steps: int = 3000          # a budget, not the model's identity: raise it and rerun to train on
     batch_size: int = 32
     lr: float = 3e-4
     ema: float = 0.999
-    snapshot_every: int = 2000  # EMA snapshots kept for the plan-accuracy-vs-training-time curve
+    snapshot_every: int = 1000  # EMA snapshots kept for the plan-accuracy-vs-training-time curve
     seed: int = 0
 
 
@@ -55,7 +55,8 @@ def diffusion_config(env: str, scale: str) -> DiffusionConfig:
     full = DiffusionConfig(env=env)
     if get_scale(scale).name == "full":
         return full
-    return replace(full, train_tasks=get_scale(scale).train_tasks, steps=200, width=32, ema=0.99, snapshot_every=100)
+    return replace(full, train_tasks=get_scale(scale).train_tasks, steps=80, batch_size=16, width=16, ema=0.99,
+                   snapshot_every=40)
 
 
 # --- the network ---------------------------------------------------------------------------------
@@ -223,8 +224,9 @@ class SubgoalTokens:
 
 
 def _identity(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: LanguageModel) -> dict:
-    """The config plus exactly which autoencoder and text encoder the model was trained on."""
-    return {**asdict(cfg), "autoencoder": fingerprint(autoencoder), "text_encoder": fingerprint(lm)}
+    """The config (less the step budget) plus exactly which autoencoder and text encoder it trains on."""
+    config = {k: v for k, v in asdict(cfg).items() if k != "steps"}
+    return {**config, "autoencoder": fingerprint(autoencoder), "text_encoder": fingerprint(lm)}
 
 
 def train_diffusion(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: LanguageModel,
@@ -255,20 +257,19 @@ def train_diffusion(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: 
                        {k: v for k, v in net.state_dict().items() if not k.startswith("net.")})
 
     return train_resumable("video_diffusion", identity, CODE_VERSION, model, make_loss, cfg.steps, cfg.lr, 0.0,
-                           cfg.seed, minutes, cache, after_step=after_step)
+                           cfg.seed, minutes, cache, after_step=after_step, extendable=True)
 
 
 def snapshots(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: LanguageModel,
               cache: ArtifactCache | None = None) -> dict[int, VideoDiffusion]:
     """The EMA snapshots saved so far during training, by step (for the accuracy-vs-time curve)."""
     cache = cache or ArtifactCache()
-    identity, found = _identity(cfg, autoencoder, lm), {}
-    for step in range(cfg.snapshot_every, cfg.steps + 1, cfg.snapshot_every):
-        state = cache.load("video_diffusion.snapshot", {**identity, "step": step}, CODE_VERSION)
-        if state is not None:
-            model = VideoDiffusion(cfg, autoencoder.cfg.latent_channels, lm.cfg.dim)
-            model.load_state_dict({**state, **_net_from_ema(state)}, strict=True)
-            found[step] = model.eval()
+    identity, found, step = _identity(cfg, autoencoder, lm), {}, cfg.snapshot_every
+    while (state := cache.load("video_diffusion.snapshot", {**identity, "step": step}, CODE_VERSION)) is not None:
+        model = VideoDiffusion(cfg, autoencoder.cfg.latent_channels, lm.cfg.dim)
+        model.load_state_dict({**state, **_net_from_ema(state)})
+        found[step] = model.eval()
+        step += cfg.snapshot_every
     return found
 
 

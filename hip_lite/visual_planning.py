@@ -65,38 +65,54 @@ class VideoPlanner:
 # --- evaluation on unseen subgoals ------------------------------------------------------------------------
 @dataclass
 class SubgoalCase:
-    """One subgoal from an unseen task, started from the state the oracle's plan reaches."""
-    task_index: int
+    """One subgoal of an unseen task, started from the state the oracle's plan reaches."""
+    task: object
+    step: int                    # index of the subgoal in the oracle's plan
     subgoal: str
     observation: np.ndarray      # x_1 (H,W,3)
-    oracle_video: np.ndarray     # the oracle's rendered trajectory (T,H,W,3)
-    snapshot: dict               # simulator state at x_1
+    oracle_video: np.ndarray     # the oracle's rendered trajectory from there (T,H,W,3)
 
 
 def unseen_subgoal_cases(env_name: str, n_tasks: int, seed: int = 0, split: str = "unseen",
-                         T: int = FRAMES_PER_SUBGOAL) -> tuple[object, list[SubgoalCase]]:
-    """Every subgoal of `n_tasks` tasks with its start state and the oracle's trajectory; returns (env, cases)."""
+                         T: int = FRAMES_PER_SUBGOAL) -> list[SubgoalCase]:
+    """Every subgoal of `n_tasks` tasks with its start observation and the oracle's trajectory."""
     domain = get_domain(env_name)
-    env = domain.make_env()
     cases = []
-    for index, task in enumerate(domain.sample_tasks(split, n_tasks, seed)):
-        obs = env.reset(task)
-        while (subgoal := env.next_subgoal()) is not None:
-            snap = env.snapshot()
-            video = np.stack([obs] + env.execute(actions_from_states(oracle_states(env, subgoal, T))))
-            cases.append(SubgoalCase(index, subgoal, obs, video, snap))
-            obs = video[-1]
-    return env, cases
+    with domain.make_env() as env:
+        for task in domain.sample_tasks(split, n_tasks, seed):
+            obs, step = env.reset(task), 0
+            while (subgoal := env.next_subgoal()) is not None:
+                video = np.stack([obs] + env.execute(actions_from_states(oracle_states(env, subgoal, T))))
+                cases.append(SubgoalCase(task, step, subgoal, obs, video))
+                obs, step = video[-1], step + 1
+    return cases
 
 
-def follow_plans(env, cases: list[SubgoalCase], plans: np.ndarray, inverse_dynamics) -> np.ndarray:
-    """Whether p_psi's actions from each plan, executed from the case's start state, achieve its subgoal."""
-    done = []
-    for case, plan in zip(cases, plans):
-        env.restore(case.snapshot)
-        env.execute(inverse_dynamics.predict_actions(plan), render=False)
-        done.append(env.subgoal_done(case.subgoal))
-    return np.array(done)
+def follow_plans(env_name: str, cases: list[SubgoalCase], plans: np.ndarray, inverse_dynamics,
+                 T: int = FRAMES_PER_SUBGOAL) -> np.ndarray:
+    """Whether p_psi's actions from each plan, executed from the case's start state, achieve its subgoal.
+
+    Each task is replayed with the oracle up to the case's subgoal (the simulator is deterministic),
+    the plan's actions are tried from a snapshot, and the snapshot is restored.
+    """
+    domain = get_domain(env_name)
+    done = np.zeros(len(cases), dtype=bool)
+    by_task: dict[int, list[int]] = {}
+    for i, case in enumerate(cases):
+        by_task.setdefault(id(case.task), []).append(i)
+    with domain.make_env() as env:
+        for indices in by_task.values():
+            env.reset(cases[indices[0]].task)
+            step = 0
+            for i in sorted(indices, key=lambda i: cases[i].step):
+                for _ in range(cases[i].step - step):      # advance with the oracle
+                    env.execute(actions_from_states(oracle_states(env, env.next_subgoal(), T)), render=False)
+                step = cases[i].step
+                snap = env.snapshot()
+                env.execute(inverse_dynamics.predict_actions(plans[i]), render=False)
+                done[i] = env.subgoal_done(cases[i].subgoal)
+                env.restore(snap)
+    return done
 
 
 def plan_cases(planner: VideoPlanner, cases: list[SubgoalCase], batch: int = 16, seed: int = 0,
@@ -113,3 +129,16 @@ def plan_cases(planner: VideoPlanner, cases: list[SubgoalCase], batch: int = 16,
 def final_frame_error(plans: np.ndarray, truths: np.ndarray) -> float:
     """Mean absolute pixel error (0-255) between each plan's last frame and the oracle's."""
     return float(np.abs(plans[:, -1].astype(np.float32) - truths[:, -1].astype(np.float32)).mean())
+
+
+def evaluate_plans(planner: VideoPlanner, env_name: str, cases: list[SubgoalCase], inverse_dynamics, fvd_encoder,
+                   seed: int = 0, **guidance) -> dict:
+    """FVD-proxy and final-frame error against the oracle's trajectories, plan success through p_psi,
+    and sampling time per plan, for one guidance setting (omega, omega_prime, steps)."""
+    from hip_lite.video_metrics import fvd_proxy
+
+    plans, seconds = plan_cases(planner, cases, seed=seed, **guidance)
+    truths = np.stack([c.oracle_video for c in cases])
+    return {"fvd_proxy": fvd_proxy(fvd_encoder, truths, plans), "final_frame_error": final_frame_error(plans, truths),
+            "plan_success": float(follow_plans(env_name, cases, plans, inverse_dynamics).mean()),
+            "seconds_per_plan": seconds, "cases": len(cases), "plans": plans}

@@ -155,3 +155,33 @@ def task_browser(domain, split: str = "unseen", n: int = 50, seed: int = 0):
         print("plan:\n  " + "\n  ".join(env.plan()))
 
     return widgets.interactive(show, split=["seen", "unseen"], index=widgets.IntSlider(0, 0, n - 1))
+
+
+def plan_strips(plans: np.ndarray, truths: np.ndarray, subgoals: list[str], n: int = 8):
+    """For each case, the generated plan above the oracle's trajectory from the same start (static figure)."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2 * len(plans), 1, figsize=(1.3 * n, 1.45 * 2 * len(plans)))
+    for i, (plan, truth, subgoal) in enumerate(zip(plans, truths, subgoals)):
+        frame_strip(plan, n, axes[2 * i], title=f'"{subgoal}": generated plan')
+        frame_strip(truth, n, axes[2 * i + 1], title="oracle trajectory from the same start")
+    fig.tight_layout()
+    return fig
+
+
+def plan_scrubber(plans: np.ndarray, truths: np.ndarray, subgoals: list[str]):
+    """An ipywidgets scrubber: pick a case and a frame, see the plan's frame beside the oracle's."""
+    import ipywidgets as widgets
+    import matplotlib.pyplot as plt
+
+    def show(case=0, t=0):
+        fig, axes = plt.subplots(1, 2, figsize=(6, 2.4))
+        for ax, video, label in zip(axes, (plans[case], truths[case]), ("generated plan", "oracle")):
+            ax.imshow(video[t])
+            ax.set_title(f"{label}, t={t + 1}", fontsize=8)
+            ax.axis("off")
+        fig.suptitle(subgoals[case], fontsize=8)
+        plt.show()
+
+    return widgets.interactive(show, case=widgets.IntSlider(0, 0, len(plans) - 1),
+                               t=widgets.IntSlider(0, 0, plans.shape[1] - 1))

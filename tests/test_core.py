@@ -3,11 +3,13 @@ import warnings
 
 import numpy as np
 import pytest
+import torch
 
 from hip_lite.cache import ArtifactCache, artifact_key, source_hash
 from hip_lite.figures import figures_dir, save_figure, save_result, load_result
 from hip_lite.scales import get_scale
 from hip_lite.seeding import set_seed
+from hip_lite.training import train_resumable
 from hip_lite.weights import WeightsError, load_weights, save_weights, weights_info
 
 
@@ -108,3 +110,25 @@ def test_set_seed_makes_everything_repeatable():
     a = (random.random(), np.random.rand(), torch.rand(1).item())
     set_seed(3)
     assert a == (random.random(), np.random.rand(), torch.rand(1).item())
+
+
+def test_extendable_training_continues_a_finished_run(tmp_path):
+    """A longer budget continues the finished run, exactly as one uninterrupted run would go."""
+    def run(steps, cache):
+        torch.manual_seed(0)
+        model = torch.nn.Linear(3, 1)
+        x, y = torch.randn(64, 3), torch.randn(64, 1)
+
+        def make_loss(_):
+            def loss(net, rng):
+                idx = rng.integers(0, 64, 8)
+                return ((net(x[idx]) - y[idx]) ** 2).mean()
+            return loss
+        return train_resumable("extendable", {"budget": "not in the key"}, "v1", model, make_loss, steps, 1e-2,
+                               cache=cache, extendable=True)
+    extended = ArtifactCache(tmp_path / "extended")
+    short, longer = run(30, extended), run(50, extended)
+    straight = run(50, ArtifactCache(tmp_path / "straight"))
+    assert len(short.log.losses) == 30 and longer.log.losses[:30] == short.log.losses
+    assert longer.log.losses == straight.log.losses
+    assert all(torch.equal(a, b) for a, b in zip(longer.model.state_dict().values(), straight.model.state_dict().values()))

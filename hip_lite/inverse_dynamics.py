@@ -22,7 +22,7 @@ from hip_lite.weights import load_weights, save_weights
 
 # The cache key's code version. Bump it when a change alters what training produces; an explicit
 # version (not a source hash) keeps hours of checkpointed training valid across unrelated edits.
-CODE_VERSION = "inverse-dynamics-2"  # 2: the wrist lights up while the suction is on
+CODE_VERSION = "inverse-dynamics-3"  # 3: the wrist lights up while the suction is on (2: a reverted oracle dwell)
 
 
 @dataclass(frozen=True)

@@ -135,7 +135,7 @@ CATALOGUE: tuple[ObjectKind, ...] = (
     _prims("top hat", _cyl(0.025, 0.004, "black"), _cyl(0.016, 0.036, "black", (0, 0, 0.004)),
            _cyl(0.0165, 0.006, "red", (0, 0, 0.008))),
     _prims("soda can", _cyl(0.017, 0.044, "red"), _cyl(0.016, 0.003, "silver", (0, 0, 0.044))),
-    _prims("gift box", _box((0.042, 0.042, 0.034), "purple"), _box((0.044, 0.01, 0.036), "white"),
+    _prims("present", _box((0.042, 0.042, 0.034), "purple"), _box((0.044, 0.01, 0.036), "white"),
            _box((0.01, 0.044, 0.036), "white")),
     _prims("tablet", _box((0.05, 0.036, 0.008), "black"), _box((0.042, 0.03, 0.001), "cyan", (0, 0, 0.008))),
     _prims("book", _box((0.048, 0.036, 0.018), "white"), _box((0.05, 0.038, 0.003), "blue"),

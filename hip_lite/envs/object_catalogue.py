@@ -194,7 +194,7 @@ def bounds(name: str) -> tuple[np.ndarray, np.ndarray]:
     """(centre, half extents) of an object's bounding box in its frame (z = 0 is its bottom)."""
     lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
     for part in KINDS[name].parts:
-        origin, half = part_frame(part)
+        _, half = part_frame(part)
         centre = np.asarray(part.at) + np.array([0.0, 0.0, half[2]])
         lo, hi = np.minimum(lo, centre - half), np.maximum(hi, centre + half)
     return (lo + hi) / 2, (hi - lo) / 2

@@ -19,7 +19,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from hip_lite.cache import ArtifactCache
-from hip_lite.envs import DOMAINS
+from hip_lite.envs import get_domain
 from hip_lite.scales import get_scale
 from hip_lite.training import TrainResult, train_resumable
 from hip_lite.weights import load_weights, save_weights
@@ -52,9 +52,15 @@ def language_model_config(scale: str) -> LanguageModelConfig:
     return full if get_scale(scale).name == "full" else replace(full, train_tasks=64, steps=200)
 
 
+# The domains whose goals and plans the LM reads. The released LM was trained before object-arrange
+# existed; the domain joins when the LM is retrained with all three domains (one retraining, since the
+# LM's fingerprint is part of f_phi's and the video model's identity, so both retrain after it).
+CORPUS_DOMAINS = ("paint-block",)
+
+
 def corpus(train_tasks: int, seed: int = 0) -> list[tuple[str, str]]:
-    """(goal, subgoal) pairs from the plans of `train_tasks` seen tasks of every domain (text only)."""
-    return [(domain.goal_text(task), w) for domain in DOMAINS.values()
+    """(goal, subgoal) pairs from the plans of `train_tasks` seen tasks of each CORPUS_DOMAINS domain (text only)."""
+    return [(domain.goal_text(task), w) for domain in map(get_domain, CORPUS_DOMAINS)
             for task in domain.sample_tasks("seen", train_tasks, seed, purpose="train") for w in domain.plan_of(task)]
 
 

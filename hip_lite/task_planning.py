@@ -25,7 +25,7 @@ from hip_lite.scales import get_scale
 from hip_lite.training import TrainResult, train_resumable
 from hip_lite.weights import fingerprint
 
-CODE_VERSION = "subgoal-classifier-1"
+CODE_VERSION = "subgoal-classifier-2"  # 2: text features = mean-pooled + <sep> summary state
 
 
 class SubgoalProposer(abc.ABC):
@@ -124,15 +124,22 @@ class SubgoalClassifier(nn.Module):
 
 
 class TextFeatures:
-    """Frozen LM features of every goal and subgoal text, computed once and looked up by string."""
+    """Frozen LM features of every goal and subgoal text, computed once and looked up by string:
+    the mean-pooled hidden states (l_enc) beside the LM's summary state at <sep> (2 x dim).
+
+    With mean pooling alone f_phi reached 55% on unseen paint-block rows: which colour is the base
+    block and which goes on it decides the order of the plan, and an average over the words loses it.
+    """
 
     def __init__(self, lm: LanguageModel):
         self.lm, self.table = lm, {}
+        self.dim = 2 * lm.cfg.dim
 
     def __call__(self, texts: list[str]) -> torch.Tensor:
         missing = [t for t in dict.fromkeys(texts) if t not in self.table]
         if missing:
-            self.table.update(zip(missing, self.lm.encode_text(missing)))
+            feats = torch.cat([self.lm.encode_text(missing), self.lm.encode_summary(missing)], dim=1)
+            self.table.update(zip(missing, feats))
         return torch.stack([self.table[t] for t in texts])
 
 
@@ -148,7 +155,7 @@ def train_classifier(cfg: ClassifierConfig, lm: LanguageModel, minutes: float | 
                      cache: ArtifactCache | None = None) -> TrainResult:
     """Train (or resume / load) f_phi on D_classify of `cfg.train_tasks` seen tasks, the LM frozen."""
     torch.manual_seed(cfg.seed)
-    model = SubgoalClassifier(cfg, lm.cfg.dim)
+    model = SubgoalClassifier(cfg, TextFeatures(lm).dim)
 
     def make_loss(_):
         data = load_dataset(cfg.env, cfg.train_tasks, seed=cfg.seed, workers=workers, cache=cache)
@@ -198,7 +205,7 @@ def retrain_command(env: str) -> str:
 def _config_with_lm(cfg: ClassifierConfig, lm: LanguageModel) -> dict:
     """f_phi's identity includes the exact LM whose features it reads (its weights' fingerprint)."""
     return {**asdict(cfg), "text_encoder": asdict(lm.cfg), "text_encoder_weights": fingerprint(lm),
-            "vocab": lm.vocab.itos}
+            "text_features": "mean-pooled + <sep> summary", "vocab": lm.vocab.itos}
 
 
 def _released_config(env: str, lm: LanguageModel) -> dict:
@@ -211,13 +218,14 @@ def release(result: TrainResult, lm: LanguageModel) -> None:
 
     env = result.model.cfg.env
     save_weights(weights_name(env), result.model.state_dict(), _released_config(env, lm),
-                 retrain_command=retrain_command(env), training_seconds=round(result.log.seconds[-1], 1))
+                 retrain_command=retrain_command(env), training_curve=result.log.curve(),
+                 training_seconds=round(result.log.seconds[-1], 1))
 
 
 def load_released(env: str, lm: LanguageModel) -> SubgoalClassifier:
     """The released full-scale f_phi for `env`, which reads the released LM's text features."""
     from hip_lite.weights import load_weights
 
-    model = SubgoalClassifier(classifier_config(env, "full"), lm.cfg.dim)
+    model = SubgoalClassifier(classifier_config(env, "full"), TextFeatures(lm).dim)
     model.load_state_dict(load_weights(weights_name(env), _released_config(env, lm), retrain_command(env)))
     return model.eval()

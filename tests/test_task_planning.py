@@ -54,7 +54,12 @@ def test_proposer_returns_distinct_well_formed_subgoals_deterministically(small_
 
 def test_text_encoder_features(small_lm):
     feats = tp.TextFeatures(small_lm)(["place red block in brown box", "place white block in red bowl"])
-    assert feats.shape == (2, small_lm.cfg.dim) and not torch.allclose(feats[0], feats[1])
+    assert feats.shape == (2, 2 * small_lm.cfg.dim) and not torch.allclose(feats[0], feats[1])
+    goal = "in brown box, place red block on blue block and place green block right of them"
+    swapped = "in brown box, place blue block on red block and place green block right of them"
+    mean_only = small_lm.encode_text([goal, swapped])
+    summary = small_lm.encode_summary([goal, swapped])
+    assert summary.shape == mean_only.shape and not torch.allclose(summary[0], summary[1])
 
 
 def test_classifier_shapes_masking_and_order_equivariance():

@@ -1,9 +1,10 @@
 """The task domains, by name."""
 from hip_lite.envs.base import SPLITS, Domain, TabletopEnv, check_split
+from hip_lite.envs.kitchen_tasks import KitchenTasks
 from hip_lite.envs.object_arrange import ObjectArrange
 from hip_lite.envs.paint_block import PaintBlock
 
-DOMAINS: dict[str, Domain] = {d.name: d for d in (PaintBlock(), ObjectArrange())}
+DOMAINS: dict[str, Domain] = {d.name: d for d in (PaintBlock(), ObjectArrange(), KitchenTasks())}
 
 
 def get_domain(name: str) -> Domain:

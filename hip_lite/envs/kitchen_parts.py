@@ -35,7 +35,10 @@ CABINET_H = 0.075
 DRAWER_Y = {"left": -0.20, "right": -0.08}   # drawer centres (image-left is -y)
 DRAWER_W, DRAWER_H, DRAWER_DEPTH = 0.095, 0.05, 0.10
 DRAWER_PROUD = 0.003                         # the front stands out of the cabinet face (no z-fighting)
-HANDLE = (0.025, 0.03, 0.041)                # drawer handle tab (x, y, z); its top is above the counter
+DRAWER_Z = 0.012 + DRAWER_H / 2             # height of a drawer's centre (and link frame)
+HANDLE = (0.025, 0.03, 0.041)                # drawer handle tab (x, y, z)
+HANDLE_TOP = CABINET_H + 0.011               # above the counter, so the cup gripping it stays clear of it
+DRAWER_GRIP = (DRAWER_PROUD + HANDLE[0] / 2, 0.0, HANDLE_TOP - DRAWER_Z)   # handle top, in the drawer's frame
 KNOB_XY = {"top": (0.295, -0.105), "bottom": (0.355, -0.15)}   # top = the back row, as in the image
 KNOB_R, KNOB_H, LEVER = 0.014, 0.012, 0.035  # the lever points -y at 0 and +x after a quarter turn
 PAD_R, PAD_H = 0.008, 0.02                   # the round pad on a passive pivot that the cup holds
@@ -145,11 +148,10 @@ def cabinet_links() -> tuple[tuple[Shape, ...], tuple, list[Link]]:
     for side, y in DRAWER_Y.items():
         links.append(Link(f"{side} drawer", (Shape("box", (DRAWER_DEPTH, DRAWER_W, DRAWER_H), (1, 1, 1, 1),
                                                     (DRAWER_PROUD - DRAWER_DEPTH / 2, 0, 0)),),
-                          (front, y - cy, 0.012 + DRAWER_H / 2), joint=p.JOINT_PRISMATIC, axis=(1, 0, 0),
+                          (front, y - cy, DRAWER_Z), joint=p.JOINT_PRISMATIC, axis=(1, 0, 0),
                           mass=0.2, friction="drawer", limits=(0.0, 0.09)))
-        top = CABINET_H + 0.011 - (0.012 + DRAWER_H / 2)         # handle top 1.1 cm above the counter
-        links.append(Link(f"{side} handle", (Shape("box", HANDLE, (0.75, 0.76, 0.80, 1),
-                                                   (DRAWER_PROUD + HANDLE[0] / 2, 0, top - HANDLE[2] / 2)),),
+        grip_x, _, top = DRAWER_GRIP
+        links.append(Link(f"{side} handle", (Shape("box", HANDLE, (0.75, 0.76, 0.80, 1), (grip_x, 0, top - HANDLE[2] / 2)),),
                           (0, 0, 0), parent=len(links), mass=0.02))
     for row, (x, y) in KNOB_XY.items():
         links.append(Link(f"{row} knob", (Shape("cylinder", (KNOB_R, KNOB_H), (0.15, 0.15, 0.17, 1), (0, 0, KNOB_H / 2)),
@@ -261,7 +263,7 @@ def _planks(size: int, base, rng, rows: int, vertical: bool = False) -> np.ndarr
 
 
 def _speckle(size: int, base, rng, amount: float) -> np.ndarray:
-    return np.asarray(base, float) + _noise(rng, (size, size, 1), amount) + _noise(rng, (size, size, 3), amount / 3)
+    return np.asarray(base, float) + _noise(rng, (size, size, 1), amount) + _noise(rng, (size, size, 3), amount / 8)
 
 
 def _framed(size: int, face, frame, width: int) -> np.ndarray:

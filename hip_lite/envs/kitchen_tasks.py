@@ -163,39 +163,46 @@ class KitchenEnv(TabletopEnv):
 
     # --- scene ---------------------------------------------------------------------------------
     def build_scene(self, task: KitchenTask) -> None:
-        c, rng = self.client, np.random.default_rng(task.layout_seed)
+        rng = np.random.default_rng(task.layout_seed)
+        self._build_furniture(task, rng)
+        self._place_kettle(task, rng)
+        self.mechanisms = self._mechanisms()
+        if task.completed in self.mechanisms:  # set up as done; during execution only the cup moves joints
+            m = self.mechanisms[task.completed]
+            p.resetJointState(m.body, m.joint, JOINT_GOALS[m.kind][0], physicsClientId=self.client)
+        self.restore_domain_state(self._switch_on())
+
+    def _build_furniture(self, task: KitchenTask, rng: np.random.Generator) -> None:
+        """The textured floor and cabinet, and the microwave at a random pose."""
+        c = self.client
         counter, floor, drawer = task.textures
         parts.apply_texture(c, self.table, -1, "floor", floor)
         casing, origin, links = parts.cabinet_links()
         self.cabinet = parts.build(c, casing, origin, 0.0, links)
         parts.apply_texture(c, self.cabinet.body, self.cabinet.links["casing"], "counter", counter)
-        mw = parts.MICROWAVES[task.microwave]
-        mw_xy = (rng.uniform(*MICROWAVE_X), rng.uniform(*MICROWAVE_Y))
-        casing, door = parts.microwave_links(mw)
-        self.microwave = parts.build(c, casing, (*mw_xy, 0.0), rng.uniform(-MICROWAVE_YAW, MICROWAVE_YAW), door)
-        self.spot = np.array([rng.uniform(*KETTLE_X), rng.uniform(*KETTLE_Y)])
-        self.kettle_target = self.spot - np.array([0.0, KETTLE_SHIFT if self.spot[1] >= 0 else -KETTLE_SHIFT])
-        vis = p.createVisualShape(p.GEOM_CYLINDER, radius=SPOT_RADIUS, length=0.002, rgbaColor=SPOT_COLOR,
-                                  physicsClientId=c)
-        p.createMultiBody(0, -1, vis, (*self.spot, 0.001), physicsClientId=c)   # drawn only: the kettle stands on the table
-        start = self.kettle_target if task.completed == "move kettle" else self.spot
-        yaw = rng.uniform(-KETTLE_YAW, KETTLE_YAW) + math.pi * rng.integers(2)
-        self.kettle_kind = parts.KETTLES[task.kettle]
-        self.kettle = parts.build_kettle(c, self.kettle_kind, start, yaw)
-        self.mechanisms = self._mechanisms()
         for side in ("left", "right"):
             parts.apply_texture(c, self.cabinet.body, self.cabinet.links[f"{side} drawer"], "drawer", drawer)
-        if task.completed in self.mechanisms:  # set up as done; during execution only the cup moves joints
-            m = self.mechanisms[task.completed]
-            p.resetJointState(m.body, m.joint, JOINT_GOALS[m.kind][0], physicsClientId=c)
-        self.lamp_on = None
-        self.restore_domain_state(self._switch_on())
+        casing, door = parts.microwave_links(parts.MICROWAVES[task.microwave])
+        xy = (rng.uniform(*MICROWAVE_X), rng.uniform(*MICROWAVE_Y))
+        self.microwave = parts.build(c, casing, (*xy, 0.0), rng.uniform(-MICROWAVE_YAW, MICROWAVE_YAW), door)
+
+    def _place_kettle(self, task: KitchenTask, rng: np.random.Generator) -> None:
+        """The kettle's spot (a dark disc), the place the oracle moves it to, and the kettle."""
+        c = self.client
+        self.spot = np.array([rng.uniform(*KETTLE_X), rng.uniform(*KETTLE_Y)])
+        self.kettle_target = self.spot - np.array([0.0, KETTLE_SHIFT if self.spot[1] >= 0 else -KETTLE_SHIFT])
+        disc = p.createVisualShape(p.GEOM_CYLINDER, radius=SPOT_RADIUS, length=0.002, rgbaColor=SPOT_COLOR,
+                                   physicsClientId=c)
+        p.createMultiBody(0, -1, disc, (*self.spot, 0.001), physicsClientId=c)   # drawn only: the kettle stands on the table
+        start = self.kettle_target if task.completed == "move kettle" else self.spot
+        yaw = rng.uniform(-KETTLE_YAW, KETTLE_YAW) + math.pi * rng.integers(2)   # spout to +y or -y
+        self.kettle_kind = parts.KETTLES[task.kettle]
+        self.kettle = parts.build_kettle(c, self.kettle_kind, start, yaw)
 
     def _mechanisms(self) -> dict[str, Mechanism]:
         cab, links = self.cabinet.body, self.cabinet.links
-        handle_top = parts.CABINET_H + 0.011 - (0.012 + parts.DRAWER_H / 2)
         out = {f"open {side} drawer": Mechanism(cab, links[f"{side} drawer"], links[f"{side} handle"],
-                                                (parts.DRAWER_PROUD + parts.HANDLE[0] / 2, 0, handle_top), "drawer")
+                                                parts.DRAWER_GRIP, "drawer")
                for side in ("left", "right")}
         out.update({f"turn {row} knob": Mechanism(cab, links[f"{row} knob"], links[f"{row} knob pad"],
                                                   (0, 0, parts.PAD_H), "knob") for row in ("bottom", "top")})
@@ -311,7 +318,7 @@ def kitchen_images(size: tuple[int, int] = (48, 64)) -> tuple[np.ndarray, list[s
                 box = p.createMultiBody(0, -1, p.createVisualShape(p.GEOM_BOX, halfExtents=(0.1, 0.1, 0.01),
                                                                    physicsClientId=client), physicsClientId=client)
                 parts.apply_texture(client, box, -1, surface, i)
-                shoot((0.0, 0.0, 0.2), (0.0, 0.001, 0.0), 40.0)
+                shoot((0.0, 0.0, 0.3), (0.0, 0.001, 0.0), 40.0)
                 names.append(f"{surface}: {texture}")
     finally:
         p.disconnect(client)

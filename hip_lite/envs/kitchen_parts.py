@@ -2,9 +2,10 @@
 
 Every articulated thing is one PyBullet multibody (so its parts never collide with each other)
 whose base is an invisible, shapeless anchor: the casing is a fixed link. The suction cup can thus
-only ever grip links, which the arm drags through their joints and never teleports (it teleports a
-gripped *base*, which is right for the free kettle but would move a whole cabinet). Joints hold their value through a weak velocity
-motor (joint friction) and are moved only by the suction cup dragging a handle link.
+only ever grip links, which the arm drags through their joints and never teleports (`XArm6.carry`
+teleports a gripped *base*: right for the free kettle, wrong for a whole cabinet). Joints hold
+their value through a weak velocity motor (joint friction) and damping, and move only when the
+cup drags a handle link.
 
 The suction constraint is a *fixed* constraint and the arm's tip never changes its orientation,
 so a handle on a rotating link would fight the constraint. Every rotary mechanism (microwave door,

@@ -273,8 +273,9 @@ class KitchenEnv(TabletopEnv):
         joint_pos, joint_orn = p.getLinkState(m.body, m.joint, physicsClientId=c)[4:6]
         handle_pos, handle_orn = p.getLinkState(m.body, m.handle, physicsClientId=c)[4:6]
         grip = np.array(p.multiplyTransforms(handle_pos, handle_orn, m.grip, (0, 0, 0, 1))[0]) + [0, 0, TIP_GAP]
-        axis = np.array(p.getMatrixFromQuaternion(joint_orn)).reshape(3, 3) @ p.getJointInfo(m.body, m.joint, physicsClientId=c)[13]
-        if p.getJointInfo(m.body, m.joint, physicsClientId=c)[2] == p.JOINT_PRISMATIC:
+        info = p.getJointInfo(m.body, m.joint, physicsClientId=c)
+        axis = np.array(p.getMatrixFromQuaternion(joint_orn)).reshape(3, 3) @ info[13]   # joint axis, world frame
+        if info[2] == p.JOINT_PRISMATIC:
             return [grip, grip + axis * (goal - q0)]
         n = max(1, math.ceil(abs(goal - q0) / ARC_STEP))
         return [np.asarray(joint_pos) + _rotation(axis, (goal - q0) * k / n) @ (grip - joint_pos) for k in range(n + 1)]

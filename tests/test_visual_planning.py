@@ -19,7 +19,8 @@ def autoencoder():
 def test_triplane_shapes(autoencoder):
     video = torch.randint(0, 256, (2, 16, 48, 64, 3), dtype=torch.uint8)
     z = autoencoder.encode(video)
-    assert tuple(z.shape) == (2, 4, 12 + 16 + 12, 16)    # [z^T: 12x16, z^H: T x 16, z^W: 12 x T]
+    C = autoencoder.cfg.latent_channels
+    assert tuple(z.shape) == (2, C, 12 + 16 + 12, 16)    # [z^T: 12x16, z^H: T x 16, z^W: 12 x T]
     z_t, z_h, z_w = autoencoder.unpack(z)
     assert (tuple(z_t.shape[2:]), tuple(z_h.shape[2:]), tuple(z_w.shape[2:])) == ((12, 16), (16, 16), (12, 16))
     assert torch.equal(autoencoder.pack([z_t, z_h, z_w]), z)

@@ -13,11 +13,14 @@ import json
 import os
 from dataclasses import asdict, is_dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from hip_lite import PACKAGE_DIR
 from hip_lite.cache import atomic_write_bytes
 from hip_lite.provenance import provenance
+
+if TYPE_CHECKING:  # torch is imported lazily: `import hip_lite` stays light
+    import torch
 
 WEIGHTS_ENV_VAR = "HIP_LITE_WEIGHTS"
 

@@ -20,17 +20,13 @@ from torch.nn import functional as F
 
 from hip_lite.cache import ArtifactCache
 from hip_lite.envs import get_domain
+from hip_lite.envs.base import words
 from hip_lite.scales import get_scale
 from hip_lite.training import TrainResult, train_resumable
 from hip_lite.weights import load_weights, save_weights
 
 PAD, BOS, SEP, EOS = "<pad>", "<bos>", "<sep>", "<eos>"
 CODE_VERSION = "language-model-1"
-
-
-def words(text: str) -> list[str]:
-    """The word tokens of a goal or subgoal (commas dropped)."""
-    return text.lower().replace(",", " ").split()
 
 
 @dataclass(frozen=True)

@@ -82,6 +82,11 @@ class Domain(abc.ABC):
         return [self.sample_task(rng, split) for _ in range(n)]
 
 
+def words(text: str) -> list[str]:
+    """The word tokens of a goal or subgoal (lower case, commas dropped): what parsers and the LM read."""
+    return text.lower().replace(",", " ").split()
+
+
 def check_split(split: str) -> None:
     """Raise ValueError naming the valid splits unless `split` is one."""
     if split not in SPLITS:

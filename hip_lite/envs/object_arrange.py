@@ -25,7 +25,7 @@ import numpy as np
 from hip_lite.bullet import p
 
 from hip_lite.envs import object_catalogue as cat
-from hip_lite.envs.base import Domain, TabletopEnv, Waypoint, check_split
+from hip_lite.envs.base import Domain, TabletopEnv, Waypoint, check_split, words
 from hip_lite.camera import Camera
 
 N_TARGETS, N_DISTRACTORS = 4, 3
@@ -63,9 +63,6 @@ def split_of_targets(targets) -> str:
     digest = hashlib.sha256("|".join(sorted(targets)).encode()).digest()
     return "unseen" if int.from_bytes(digest[:8], "big") % UNSEEN_MODULUS == 0 else "seen"
 
-
-def _tokens(text: str) -> list[str]:
-    return text.lower().replace(",", " ").split()
 
 
 def _unknown_object_error(what: str) -> ValueError:
@@ -113,7 +110,7 @@ class ObjectArrange(Domain):
 
     def parse_goal(self, text: str) -> tuple[str, ...]:
         """Goal text -> the target objects in order. Raises ValueError naming the vocabulary."""
-        unknown = [w for w in _tokens(text) if w not in _VOCABULARY]
+        unknown = [w for w in words(text) if w not in _VOCABULARY]
         if unknown:
             raise _unknown_object_error(f"unknown word(s) {', '.join(map(repr, unknown))} in goal "
                                         f"(other words: {', '.join(_GOAL_WORDS)})")

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from hip_lite.bullet import p
 
-from hip_lite.envs.base import Domain, TabletopEnv, Waypoint, check_split
+from hip_lite.envs.base import Domain, TabletopEnv, Waypoint, check_split, words
 
 COLORS = {
     "red": (0.86, 0.12, 0.12), "orange": (0.98, 0.55, 0.05), "yellow": (0.98, 0.90, 0.10),
@@ -67,9 +67,6 @@ _GOAL_RE = re.compile(r"^in brown box (stack|place) (\w+) block (on|left of|righ
 _SUBGOAL_RE = re.compile(r"^place (\w+) block (in|on|left of|right of) (\w+) (block|bowl|box)$")
 
 
-def _tokens(text: str) -> list[str]:
-    return text.lower().replace(",", " ").split()
-
 
 class PaintBlock(Domain):
     name = "paint-block"
@@ -98,12 +95,12 @@ class PaintBlock(Domain):
 
     def parse_goal(self, text: str) -> tuple[tuple[str, str, str], tuple[str, str]]:
         """Goal text -> (colours A, B, C; relations). Raises ValueError naming the vocabulary."""
-        unknown = [w for w in _tokens(text) if w not in _GOAL_WORDS and w not in COLORS]
+        unknown = [w for w in words(text) if w not in _GOAL_WORDS and w not in COLORS]
         if unknown:
             raise ValueError(f"unknown word(s) {', '.join(map(repr, unknown))} in goal; valid colours: "
                              f"{', '.join(COLORS)}; valid relations: {', '.join(RELATIONS)}; other words: "
                              f"{', '.join(_GOAL_WORDS)}")
-        match = _GOAL_RE.match(" ".join(_tokens(text)))
+        match = _GOAL_RE.match(" ".join(words(text)))
         if not match or (match[1] == "stack") != (match[3] == "on"):
             raise ValueError("goal does not follow the paint-block grammar, e.g. 'in brown box, stack pink "
                              "block on yellow block and place green block right of them' ('stack' goes "
@@ -124,7 +121,7 @@ class PaintBlock(Domain):
 
     def parse_subgoal(self, text: str) -> tuple[str, str, str, str]:
         """Subgoal text -> (block colour, relation, reference, reference kind); ValueError if malformed."""
-        match = _SUBGOAL_RE.match(" ".join(_tokens(text)))
+        match = _SUBGOAL_RE.match(" ".join(words(text)))
         if not match:
             raise ValueError(f"malformed paint-block subgoal {text!r}; expected 'place <colour> block "
                              f"in/on/left of/right of <colour> block|bowl' or '... in brown box'")

@@ -51,7 +51,7 @@ def language_model_config(scale: str) -> LanguageModelConfig:
 # The domains whose goals and plans the LM reads. The released LM was trained before object-arrange
 # existed; the domain joins when the LM is retrained with all three domains (one retraining, since the
 # LM's fingerprint is part of f_phi's and the video model's identity, so both retrain after it).
-CORPUS_DOMAINS = ("paint-block",)
+CORPUS_DOMAINS = ("paint-block", "object-arrange", "kitchen-tasks")
 
 
 def corpus(train_tasks: int, seed: int = 0) -> list[tuple[str, str]]:
@@ -156,6 +156,29 @@ class LanguageModel(nn.Module):
         blurs."""
         self.eval()
         return torch.stack([self.hidden(torch.tensor([self.prompt(text)]))[0, -1] for text in texts])
+
+    @torch.no_grad()
+    def encode_in_context(self, goal: str, subgoals: list[str], length: int = 12) -> torch.Tensor:
+        """Each subgoal read after `<bos> goal <sep>`: its per-word hidden states, zero-padded to
+        `length` words and flattened, (len(subgoals), length * dim).
+
+        Per word, because pooling blurs the one word that matters (the three "place white block in
+        <colour> bowl" candidates have pooled features with cosine similarity ~0.97, their states at
+        the colour word ~0.2); after the goal, because causal attention then lets the state at a
+        colour word see the goal, so it knows that colour's role there (base block, stacked on it).
+        """
+        self.eval()
+        prompt = self.prompt(goal)
+        seqs = [prompt + self.vocab.encode(w) for w in subgoals]
+        if max(map(len, seqs)) - len(prompt) > length:
+            raise ValueError(f"a subgoal has more than {length} words; raise `length`")
+        width = max(map(len, seqs))
+        ids = torch.tensor([s + [self.vocab.stoi[PAD]] * (width - len(s)) for s in seqs])
+        h = self.hidden(ids)   # right padding cannot reach earlier positions through causal attention
+        out = torch.zeros(len(seqs), length, self.cfg.dim)
+        for i, s in enumerate(seqs):
+            out[i, :len(s) - len(prompt)] = h[i, len(prompt):len(s)]
+        return out.flatten(1)
 
     @torch.no_grad()
     def encode_tokens(self, texts: list[str], length: int = 12) -> tuple[torch.Tensor, torch.Tensor]:

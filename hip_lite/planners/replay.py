@@ -3,10 +3,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from hip_lite.oracle import oracle_states
+from hip_lite.oracle import imagined_rollout
 from hip_lite.planners.base import SubgoalPlan
 from hip_lite.planners.oracle import OraclePlanner
-from hip_lite.robot import actions_from_states
 from hip_lite.scales import FRAMES_PER_SUBGOAL
 from hip_lite.timing import Timer
 
@@ -32,12 +31,9 @@ class ReplayPlanner(OraclePlanner):
             return None
         with timer("visual_planning"):  # here: render the oracle's rollout, then undo it
             try:
-                states = oracle_states(self.env, subgoal, self.T)
+                video = imagined_rollout(self.env, subgoal, obs, self.T)
             except ValueError:   # earlier learned actions broke the scene (e.g. painted a block wrongly)
                 return None      # the oracle has no plan from here: the episode ends as a failure
-            snap = self.env.snapshot()
-            video = np.stack([obs] + self.env.execute(actions_from_states(states)))
-            self.env.restore(snap)
         with timer("action_planning"):
             actions = self.inverse_dynamics.predict_actions(video)
         return SubgoalPlan(subgoal, actions, video=video)

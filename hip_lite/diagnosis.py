@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hip_lite.oracle import imagined_rollout
 from hip_lite.planners.base import Planner, SubgoalPlan
+from hip_lite.planners.replay import imagined_rollout
 from hip_lite.timing import Timer
 
 CAUSES = ("wrong subgoal", "bad video", "bad actions", "out of subgoals")

@@ -48,15 +48,3 @@ def waypoint_states(env: TabletopEnv, waypoints: list[Waypoint], T: int) -> np.n
 def oracle_states(env: TabletopEnv, subgoal: str, T: int) -> np.ndarray:
     """The oracle's T-step state trajectory for `subgoal` from the current simulator state."""
     return waypoint_states(env, env.subgoal_waypoints(subgoal), T)
-
-
-def imagined_rollout(env: TabletopEnv, subgoal: str, obs: np.ndarray, T: int) -> np.ndarray:
-    """The oracle's rendered trajectory (T,H,W,3) for `subgoal` from the current state, which is then
-    restored: a perfect video plan. Raises ValueError when the oracle has no plan from here."""
-    from hip_lite.robot import actions_from_states
-
-    states = oracle_states(env, subgoal, T)
-    snap = env.snapshot()
-    video = np.stack([obs] + env.execute(actions_from_states(states)))
-    env.restore(snap)
-    return video

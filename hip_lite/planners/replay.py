@@ -3,11 +3,23 @@ from __future__ import annotations
 
 import numpy as np
 
-from hip_lite.oracle import imagined_rollout
+from hip_lite.envs.base import TabletopEnv
+from hip_lite.oracle import oracle_states
 from hip_lite.planners.base import SubgoalPlan
 from hip_lite.planners.oracle import OraclePlanner
+from hip_lite.robot import actions_from_states
 from hip_lite.scales import FRAMES_PER_SUBGOAL
 from hip_lite.timing import Timer
+
+
+def imagined_rollout(env: TabletopEnv, subgoal: str, obs: np.ndarray, T: int) -> np.ndarray:
+    """The oracle's rendered trajectory (T,H,W,3) for `subgoal` from the current state, which is then
+    restored: a perfect video plan. Raises ValueError when the oracle has no plan from here."""
+    states = oracle_states(env, subgoal, T)
+    snap = env.snapshot()
+    video = np.stack([obs] + env.execute(actions_from_states(states)))
+    env.restore(snap)
+    return video
 
 
 class ReplayPlanner(OraclePlanner):

@@ -25,7 +25,7 @@ from hip_lite.scales import get_scale
 from hip_lite.training import TrainResult, train_resumable
 from hip_lite.weights import fingerprint
 
-CODE_VERSION = "subgoal-classifier-2"  # 2: text features = mean-pooled + <sep> summary state
+CODE_VERSION = "subgoal-classifier-3"  # 2: goal <sep> summary state; 3: per-word candidate states in context
 
 
 class SubgoalProposer(abc.ABC):
@@ -101,13 +101,16 @@ class SubgoalClassifier(nn.Module):
 
     One shared scorer per candidate (rather than one MLP emitting M logits) makes f_phi indifferent
     to the order of the candidates and lets a mask drop missing ones (a proposer may return < M).
+    Tried and dropped (no gain at 600 steps on paint-block, 0.653 and 0.666 against 0.659): the
+    candidate's text attending over the image's spatial tokens, and a CLIP-style dot product
+    between image and text projections added to the score.
     """
 
-    def __init__(self, cfg: ClassifierConfig, text_dim: int):
+    def __init__(self, cfg: ClassifierConfig, goal_dim: int, candidate_dim: int):
         super().__init__()
         self.cfg = cfg
         self.image = make_encoder(cfg.encoder)
-        dims = [cfg.encoder.feature_dim + 2 * text_dim, *cfg.hidden]
+        dims = [cfg.encoder.feature_dim + goal_dim + candidate_dim, *cfg.hidden]
         layers = []
         for a, b in zip(dims[:-1], dims[1:]):
             layers += [nn.Linear(a, b), nn.SiLU()]
@@ -115,51 +118,67 @@ class SubgoalClassifier(nn.Module):
 
     def forward(self, images: torch.Tensor, goal: torch.Tensor, candidates: torch.Tensor,
                 mask: torch.Tensor | None = None) -> torch.Tensor:
-        """images (B,H,W,3) uint8, goal (B,d), candidates (B,M,d), mask (B,M) bool -> logits (B,M)."""
-        img = self.image(images)
+        """images (B,H,W,3) uint8, goal (B,dg), candidates (B,M,dc), mask (B,M) bool -> logits (B,M)."""
         M = candidates.shape[1]
-        joint = torch.cat([img[:, None].expand(-1, M, -1), goal[:, None].expand(-1, M, -1), candidates], dim=-1)
+        joint = torch.cat([self.image(images)[:, None].expand(-1, M, -1), goal[:, None].expand(-1, M, -1),
+                           candidates], dim=-1)
         logits = self.mlp(joint).squeeze(-1)
         return logits if mask is None else logits.masked_fill(~mask, float("-inf"))
 
 
 class TextFeatures:
-    """Frozen LM features of every goal and subgoal text, computed once and looked up by string:
-    the mean-pooled hidden states (l_enc) beside the LM's summary state at <sep> (2 x dim).
+    """Frozen LM features, computed once and looked up by string:
+    - a goal (goal_dim = 2 x LM dim): the mean-pooled hidden states (l_enc) beside the LM's summary
+      state at <sep>;
+    - a candidate (candidate_dim = 12 x LM dim): its per-word states read after the goal
+      (`LanguageModel.encode_in_context`).
 
-    With mean pooling alone f_phi reached 55% on unseen paint-block rows: which colour is the base
-    block and which goes on it decides the order of the plan, and an average over the words loses it.
+    Pooled candidate features were the bottleneck: with them f_phi reached 61% on unseen
+    paint-block rows and chose among the three "place white block in <colour> bowl" candidates at
+    chance, because their pooled features are nearly identical (cosine ~0.97).
     """
 
-    def __init__(self, lm: LanguageModel):
-        self.lm, self.table = lm, {}
-        self.dim = 2 * lm.cfg.dim
+    CANDIDATE_WORDS = 12
 
-    def __call__(self, texts: list[str]) -> torch.Tensor:
-        missing = [t for t in dict.fromkeys(texts) if t not in self.table]
+    def __init__(self, lm: LanguageModel):
+        self.lm, self.goals, self.pairs = lm, {}, {}
+        self.goal_dim, self.candidate_dim = 2 * lm.cfg.dim, self.CANDIDATE_WORDS * lm.cfg.dim
+
+    def __call__(self, goals: list[str]) -> torch.Tensor:
+        """(N, dim) goal features."""
+        missing = [t for t in dict.fromkeys(goals) if t not in self.goals]
         if missing:
             feats = torch.cat([self.lm.encode_text(missing), self.lm.encode_summary(missing)], dim=1)
-            self.table.update(zip(missing, feats))
-        return torch.stack([self.table[t] for t in texts])
+            self.goals.update(zip(missing, feats))
+        return torch.stack([self.goals[t] for t in goals])
+
+    def candidates(self, goals: list[str], candidates: list[list[str]]) -> torch.Tensor:
+        """(N, M, dim) features of each goal's M candidates, read in the goal's context."""
+        for goal, cands in zip(goals, candidates):
+            missing = [w for w in dict.fromkeys(cands) if (goal, w) not in self.pairs]
+            if missing:
+                self.pairs.update(((goal, w), f) for w, f in zip(missing, self.lm.encode_in_context(goal, missing, self.CANDIDATE_WORDS)))
+        return torch.stack([torch.stack([self.pairs[goal, w] for w in cands])
+                            for goal, cands in zip(goals, candidates)])
 
 
 def classify_tensors(data: OracleDataset, text: TextFeatures):
     """D_classify as tensors: images, goal features, candidate features, labels."""
     x1, goals, candidates, labels = data.classify()
-    M = len(candidates[0])
-    cand = text([w for c in candidates for w in c]).reshape(len(candidates), M, -1)
-    return torch.from_numpy(np.ascontiguousarray(x1)), text(goals), cand, torch.from_numpy(labels)
+    return torch.from_numpy(np.ascontiguousarray(x1)), text(goals), text.candidates(goals, candidates), \
+        torch.from_numpy(labels)
 
 
 def train_classifier(cfg: ClassifierConfig, lm: LanguageModel, minutes: float | None = None, workers: int = 1,
                      cache: ArtifactCache | None = None) -> TrainResult:
     """Train (or resume / load) f_phi on D_classify of `cfg.train_tasks` seen tasks, the LM frozen."""
     torch.manual_seed(cfg.seed)
-    model = SubgoalClassifier(cfg, TextFeatures(lm).dim)
+    text = TextFeatures(lm)
+    model = SubgoalClassifier(cfg, text.goal_dim, text.candidate_dim)
 
     def make_loss(_):
         data = load_dataset(cfg.env, cfg.train_tasks, seed=cfg.seed, workers=workers, cache=cache)
-        images, goal, cand, labels = classify_tensors(data, TextFeatures(lm))
+        images, goal, cand, labels = classify_tensors(data, text)
 
         def loss_fn(net, rng):
             idx = torch.from_numpy(rng.integers(0, len(labels), cfg.batch_size))
@@ -175,7 +194,7 @@ def choose(model: SubgoalClassifier, text: TextFeatures, obs: np.ndarray, goal: 
            candidates: list[str]) -> tuple[int, np.ndarray]:
     """w* = argmax_j f_phi(x, {w_j}, g)_j for one observation; returns (index, softmax scores)."""
     model.eval()
-    logits = model(torch.from_numpy(obs[None].copy()), text([goal]), text(candidates)[None])[0]
+    logits = model(torch.from_numpy(obs[None].copy()), text([goal]), text.candidates([goal], [candidates]))[0]
     return int(logits.argmax()), F.softmax(logits, -1).numpy()
 
 
@@ -194,6 +213,25 @@ def coverage(proposer: SubgoalProposer, data: OracleDataset, M: int, rng: np.ran
     return float(np.mean([w in proposer.propose(g, M, rng) for g, w in zip(data.goals, data.subgoals)]))
 
 
+def evaluate_selection(model: SubgoalClassifier, text: TextFeatures, proposer: LMProposer, data: OracleDataset,
+                       M: int, seed: int = 0, max_failures: int = 4) -> dict:
+    """f_phi on held-out rows, two ways: with the dataset's candidates (accuracy) and with the LM's own
+    proposals, as HiP runs (accuracy_lm; a row whose correct subgoal was not proposed counts as
+    wrong); plus the LM's coverage and malformed-sample rate, and the first few failures."""
+    proposer.samples = proposer.malformed = 0
+    covered, hits, failures = [], [], []
+    for i, (goal, truth) in enumerate(zip(data.goals, data.subgoals)):
+        candidates = proposer.propose(goal, M, np.random.default_rng([seed, i]))
+        j, _ = choose(model, text, data.frames[i, 0], goal, candidates)
+        covered.append(truth in candidates)
+        hits.append(candidates[j] == truth)
+        if not hits[-1] and len(failures) < max_failures:
+            failures.append({"row": i, "chose": candidates[j], "correct": truth})
+    return {"accuracy": accuracy(model, text, data), "accuracy_lm": float(np.mean(hits)),
+            "coverage": float(np.mean(covered)), "malformed_rate": proposer.malformed / max(proposer.samples, 1),
+            "rows": len(data), "failures": failures, "errors": int(len(hits) - sum(hits))}
+
+
 def weights_name(env: str) -> str:
     return f"subgoal_classifier-{env}"
 
@@ -205,7 +243,7 @@ def retrain_command(env: str) -> str:
 def _config_with_lm(cfg: ClassifierConfig, lm: LanguageModel) -> dict:
     """f_phi's identity includes the exact LM whose features it reads (its weights' fingerprint)."""
     return {**asdict(cfg), "text_encoder": asdict(lm.cfg), "text_encoder_weights": fingerprint(lm),
-            "text_features": "mean-pooled + <sep> summary", "vocab": lm.vocab.itos}
+            "text_features": "goal: mean-pooled + <sep> summary; candidates: per-word states read after the goal", "vocab": lm.vocab.itos}
 
 
 def _released_config(env: str, lm: LanguageModel) -> dict:
@@ -226,6 +264,7 @@ def load_released(env: str, lm: LanguageModel) -> SubgoalClassifier:
     """The released full-scale f_phi for `env`, which reads the released LM's text features."""
     from hip_lite.weights import load_weights
 
-    model = SubgoalClassifier(classifier_config(env, "full"), TextFeatures(lm).dim)
+    text = TextFeatures(lm)
+    model = SubgoalClassifier(classifier_config(env, "full"), text.goal_dim, text.candidate_dim)
     model.load_state_dict(load_weights(weights_name(env), _released_config(env, lm), retrain_command(env)))
     return model.eval()

@@ -7,6 +7,7 @@ import torch
 from hip_lite import language
 from hip_lite import task_planning as tp
 from hip_lite.cache import ArtifactCache
+from hip_lite.envs import get_domain
 
 
 @pytest.fixture(scope="module")
@@ -28,12 +29,19 @@ def test_vocabulary_rejects_unknown_words():
         vocab.encode("teleport red block")
 
 
-def test_corpus_is_text_from_seen_train_tasks(paint_block):
+def test_corpus_is_text_from_seen_train_tasks_of_every_domain():
     pairs = language.corpus(20)
-    assert len(pairs) >= 80 and all(isinstance(g, str) and isinstance(w, str) for g, w in pairs)
+    assert len(pairs) >= 3 * 60 and all(isinstance(g, str) and isinstance(w, str) for g, w in pairs)
+    parsed = {name: 0 for name in language.CORPUS_DOMAINS}
     for goal, subgoal in pairs:
-        paint_block.parse_goal(goal)
-        paint_block.parse_subgoal(subgoal)
+        for name in language.CORPUS_DOMAINS:   # each pair parses in exactly one domain's grammar
+            try:
+                get_domain(name).parse_goal(goal)
+            except ValueError:
+                continue
+            get_domain(name).parse_subgoal(subgoal)
+            parsed[name] += 1
+    assert sum(parsed.values()) == len(pairs) and all(parsed.values()), parsed
 
 
 def test_lm_training_lowers_the_loss(small_lm_run):
@@ -62,12 +70,14 @@ def test_text_encoder_features(small_lm):
     assert summary.shape == mean_only.shape and not torch.allclose(summary[0], summary[1])
 
 
-def test_classifier_shapes_masking_and_order_equivariance():
+@pytest.mark.parametrize("kind", ["resnet", "vit"])
+def test_classifier_shapes_masking_and_order_equivariance(kind):
     torch.manual_seed(0)
-    cfg = replace(tp.classifier_config("paint-block", "ci"), encoder=replace(tp.ClassifierConfig().encoder, width=8))
-    model = tp.SubgoalClassifier(cfg, text_dim=16).eval()
+    encoder = replace(tp.ClassifierConfig().encoder, width=8, kind=kind)
+    cfg = replace(tp.classifier_config("paint-block", "ci"), encoder=encoder)
+    model = tp.SubgoalClassifier(cfg, goal_dim=16, candidate_dim=24).eval()
     images = torch.randint(0, 255, (3, 48, 64, 3), dtype=torch.uint8)
-    goal, cands = torch.randn(3, 16), torch.randn(3, 6, 16)
+    goal, cands = torch.randn(3, 16), torch.randn(3, 6, 24)
     logits = model(images, goal, cands)
     assert logits.shape == (3, 6)
     mask = torch.ones(3, 6, dtype=torch.bool)
@@ -92,3 +102,13 @@ def test_coverage_counts_the_correct_subgoal(paint_block, tmp_path):
     data = load_dataset("paint-block", 2, cache=ArtifactCache(tmp_path))
     assert tp.coverage(Perfect(), data, 6, np.random.default_rng(0)) == 1.0
     assert tp.coverage(Blind(), data, 6, np.random.default_rng(0)) < 0.5
+
+
+def test_candidates_read_in_context_of_the_goal(small_lm):
+    goal = "in brown box, stack red block on blue block and place green block left of them"
+    swapped = "in brown box, stack blue block on red block and place green block left of them"
+    w = "place white block in red bowl"
+    alone = small_lm.encode_in_context(goal, [w])
+    batched = small_lm.encode_in_context(goal, [w, "place green block left of blue block"])
+    assert alone.shape == (1, 12 * small_lm.cfg.dim) and torch.allclose(alone[0], batched[0], atol=1e-5)
+    assert not torch.allclose(alone, small_lm.encode_in_context(swapped, [w]))   # the role changed

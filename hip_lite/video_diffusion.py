@@ -55,8 +55,10 @@ def diffusion_config(env: str, scale: str) -> DiffusionConfig:
     full = DiffusionConfig(env=env)
     if get_scale(scale).name == "full":
         return full
-    return replace(full, train_tasks=get_scale(scale).train_tasks, steps=80, batch_size=16, width=16, ema=0.99,
-                   snapshot_every=40)
+    # ci: a tiny net for 100 steps; lr 1e-3 so that its loss visibly falls in that time (at 3e-4 it
+    # fell 3% in 80 steps, 33% in 200)
+    return replace(full, train_tasks=get_scale(scale).train_tasks, steps=100, batch_size=16, width=16, ema=0.99,
+                   snapshot_every=50, lr=1e-3)
 
 
 # --- the network ---------------------------------------------------------------------------------
@@ -258,6 +260,24 @@ def train_diffusion(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: 
 
     return train_resumable("video_diffusion", identity, CODE_VERSION, model, make_loss, cfg.steps, cfg.lr, 0.0,
                            cfg.seed, minutes, cache, after_step=after_step, extendable=True)
+
+
+def untrained(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: LanguageModel) -> VideoDiffusion:
+    """The network exactly as `train_diffusion` initialises it (for before/after comparisons)."""
+    torch.manual_seed(cfg.seed)
+    return VideoDiffusion(cfg, autoencoder.cfg.latent_channels, lm.cfg.dim)
+
+
+@torch.no_grad()
+def denoising_loss(model: VideoDiffusion, autoencoder: TriplaneAutoencoder, lm: LanguageModel, env: str,
+                   train_tasks: int, seed: int = 0, draws: int = 4) -> float:
+    """The training loss over all of D_video's latents with fixed noise (`draws` noise draws each):
+    a low-variance number to compare a model before and after training (minibatch losses are noisy)."""
+    data = encode_video_dataset(autoencoder, env, train_tasks, seed)
+    z, first = [(data[key] - data["mean"]) / data["std"] for key in ("z", "first")]
+    tokens, mask = SubgoalTokens(lm)(data["subgoals"])
+    rng = np.random.default_rng([seed, 99])
+    return float(np.mean([model.loss(z, first, tokens, mask, rng).item() for _ in range(draws)]))
 
 
 def snapshots(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: LanguageModel,

@@ -54,3 +54,9 @@ def fvd_proxy(encoder: torch.nn.Module, real: np.ndarray, generated: np.ndarray,
 def shuffled_frames(videos: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Reference point: the real videos with their frames in random order (right content, no coherent motion)."""
     return np.stack([v[rng.permutation(len(v))] for v in videos])
+
+
+def still_frames(videos: np.ndarray) -> np.ndarray:
+    """Reference point: each video's first frame held for its whole length (right scene, no motion);
+    a model that outputs static or broken videos lands here or beyond."""
+    return np.repeat(videos[:, :1], videos.shape[1], axis=1)

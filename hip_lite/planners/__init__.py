@@ -1,5 +1,6 @@
 """Planners by name. The oracle comes first; learned planners join as their models land."""
 from hip_lite.planners.base import Planner, SubgoalPlan
+from hip_lite.planners.hip import HiPPlanner
 from hip_lite.planners.oracle import OraclePlanner
 from hip_lite.planners.replay import ReplayPlanner
 
@@ -7,6 +8,10 @@ PLANNERS = {
     "oracle": OraclePlanner,
     "replay-resnet": lambda env: ReplayPlanner(env, "resnet"),
     "replay-vit": lambda env: ReplayPlanner(env, "vit"),
+    "hip": lambda env: HiPPlanner(env),
+    "hip-oracle-subgoals": lambda env: HiPPlanner(env, "hip-oracle-subgoals", subgoals="oracle"),
+    "hip-no-visual-refinement": lambda env: HiPPlanner(env, "hip-no-visual-refinement", omega_prime=0.0),
+    "hip-no-refinement": lambda env: HiPPlanner(env, "hip-no-refinement", subgoals="random", omega_prime=0.0),
 }
 
 
@@ -17,4 +22,4 @@ def make_planner(name: str, env: str) -> Planner:
     return PLANNERS[name](env)
 
 
-__all__ = ["PLANNERS", "OraclePlanner", "Planner", "ReplayPlanner", "SubgoalPlan", "make_planner"]
+__all__ = ["PLANNERS", "HiPPlanner", "OraclePlanner", "Planner", "ReplayPlanner", "SubgoalPlan", "make_planner"]

@@ -234,8 +234,7 @@ def _identity(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: Langua
 def train_diffusion(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: LanguageModel,
                     minutes: float | None = None, workers: int = 1, cache: ArtifactCache | None = None) -> TrainResult:
     """Train (or resume / load) eps_phi on the latents of D_video."""
-    torch.manual_seed(cfg.seed)
-    model = VideoDiffusion(cfg, autoencoder.cfg.latent_channels, lm.cfg.dim)
+    model = untrained(cfg, autoencoder, lm)
 
     def make_loss(net):
         data = encode_video_dataset(autoencoder, cfg.env, cfg.train_tasks, cfg.seed, workers, cache)

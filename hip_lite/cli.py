@@ -86,7 +86,7 @@ def _train(args) -> None:
     get_domain(args.env)
     result = train_model(args.model, args.env, args.scale, args.minutes, args.workers, args.release)
     state = "done" if result.done else "stopped early (rerun the same command to continue)"
-    print(f"{args.model} on {args.env} at scale {args.scale}: step {len(result.log.steps)}, "
+    print(f"{args.model} on {args.env} at scale {args.scale}: step {result.log.steps_done}, "
           f"last loss {result.log.smoothed()[-1]:.4f}, {state}")
 
 

@@ -39,13 +39,26 @@ class TrainLog:
         kernel = np.ones(min(window, len(losses))) / min(window, len(losses))
         return np.convolve(losses, kernel, mode="valid")
 
+    @property
+    def steps_done(self) -> int:
+        """Optimiser steps taken so far (the log of a warm-started run begins with a thinned curve)."""
+        return self.steps[-1] + 1 if self.steps else 0
+
+    @classmethod
+    def from_curve(cls, curve: dict) -> "TrainLog":
+        """The thinned curve of released weights as the start of a log that a warm-started run extends."""
+        return cls(list(curve["steps"]), list(curve["loss"]), list(curve["seconds"]))
+
     def curve(self, window: int = 50, points: int = 200) -> dict:
         """A smoothed, thinned loss curve (steps, loss, seconds) small enough for a weights' metadata."""
         every = max(1, len(self.steps) // points)
         smooth = self.smoothed(window)
         offset = len(self.steps) - len(smooth)  # a running mean is shorter by window - 1
-        return {"steps": self.steps[offset::every], "loss": [round(float(x), 5) for x in smooth[::every]],
-                "seconds": [round(x, 1) for x in self.seconds[offset::every]]}
+        keep = list(range(0, len(smooth), every))
+        if keep and keep[-1] != len(smooth) - 1:
+            keep.append(len(smooth) - 1)   # always end at the last step (a warm start continues from it)
+        return {"steps": [self.steps[offset + i] for i in keep], "loss": [round(float(smooth[i]), 5) for i in keep],
+                "seconds": [round(self.seconds[offset + i], 1) for i in keep]}
 
 
 @dataclass
@@ -73,7 +86,8 @@ def train_resumable(name: str, config: Any, code_version: str, model: torch.nn.M
                     steps: int, lr: float, weight_decay: float = 0.01, seed: int = 0,
                     minutes: float | None = None, cache: ArtifactCache | None = None,
                     after_step: Callable[[torch.nn.Module], None] | None = None,
-                    extendable: bool = False) -> TrainResult:
+                    extendable: bool = False,
+                    warm_start: Callable[[], tuple[dict, TrainLog] | None] | None = None) -> TrainResult:
     """Train `model` for `steps` AdamW steps of `loss(model, rng)`, resuming from the cache.
 
     `make_loss(model)` loads the data (and may set data-derived buffers such as normalisation
@@ -83,10 +97,16 @@ def train_resumable(name: str, config: Any, code_version: str, model: torch.nn.M
     `extendable`: `steps` is a budget, not part of the model's identity (leave it out of `config`);
     the learning rate stays constant after warm-up, and a later call with more steps continues the
     finished run instead of starting over (the video model trains for hours, over several sessions).
+    A `--minutes` stop of an extendable run is saved as finished at the step it reached: with a
+    constant learning rate that model is exactly what a smaller budget would have produced.
+
+    `warm_start()`: when the cache holds neither a checkpoint nor a finished run, it may return
+    (state_dict, log) to continue from, e.g. the released weights of the same model (the cache does not
+    survive a fresh machine, the weights in the repository do); the optimiser then starts afresh.
     """
     cache = cache or ArtifactCache()
     final = cache.load(name, config, code_version)
-    if final is not None and (not extendable or len(final["log"].steps) >= steps):
+    if final is not None and (not extendable or final["log"].steps_done >= steps):
         model.load_state_dict(final["model"])
         return TrainResult(model.eval(), final["log"], True)
     loss_fn = make_loss(model)
@@ -97,6 +117,10 @@ def train_resumable(name: str, config: Any, code_version: str, model: torch.nn.M
         model.load_state_dict(ckpt["model"])
         optimizer.load_state_dict(ckpt["optimizer"])
         start_step, log = ckpt["step"], ckpt["log"]
+    elif final is None and warm_start is not None and (warm := warm_start()) is not None:
+        model.load_state_dict(warm[0])
+        log = warm[1]
+        start_step = log.steps_done
 
     def save_checkpoint(step: int) -> None:
         cache.save(name + ".checkpoint", config, code_version,
@@ -127,6 +151,8 @@ def train_resumable(name: str, config: Any, code_version: str, model: torch.nn.M
         if minutes is not None and time.time() - began > 60 * minutes and step + 1 < steps:
             save_checkpoint(step + 1)
             model.eval()
+            if extendable:
+                cache.save(name, config, code_version, {"model": model.state_dict(), "log": log})
             return TrainResult(model, log, False)
     model.eval()
     if extendable:

@@ -58,7 +58,9 @@ def _video_diffusion(env: str, scale: str, minutes: float | None, workers: int, 
 
     autoencoder, lm = _frozen_video_inputs(env, scale)
     result = vd.train_diffusion(vd.diffusion_config(env, scale), autoencoder, lm, minutes, workers)
-    if release and result.done and get_scale(scale).name == "full":
+    # its step count is a budget (constant learning rate): a run stopped by --minutes is as releasable
+    # as a finished one, and a later run continues from the release
+    if release and get_scale(scale).name == "full":
         vd.release(result, autoencoder, lm)
     return result
 

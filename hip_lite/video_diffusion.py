@@ -27,9 +27,9 @@ from hip_lite import diffusion
 from hip_lite.cache import ArtifactCache
 from hip_lite.language import LanguageModel
 from hip_lite.scales import get_scale
-from hip_lite.training import TrainResult, train_resumable
+from hip_lite.training import TrainLog, TrainResult, train_resumable
 from hip_lite.video_autoencoder import TriplaneAutoencoder, encode_video_dataset
-from hip_lite.weights import fingerprint, load_weights, save_weights
+from hip_lite.weights import WeightsError, fingerprint, load_weights, save_weights, weights_info
 
 CODE_VERSION = "video-diffusion-1"
 TEXT_TOKENS = 12
@@ -43,7 +43,8 @@ class DiffusionConfig:
                                # parameters, ~0.9 s per step of 32 on one core (64: 3.1M, 1.5 s)
     heads: int = 4
     p_uncond: float = 0.1      # probability of the null text token in training
-    steps: int = 3000          # a budget, not the model's identity: raise it and rerun to train on
+    steps: int = 12000         # a budget, not the model's identity: raise it and rerun to train on
+                               # (a fresh machine continues from the released weights)
     batch_size: int = 32
     lr: float = 3e-4
     ema: float = 0.999
@@ -257,8 +258,18 @@ def train_diffusion(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: 
             cache.save("video_diffusion.snapshot", {**identity, "step": int(net.ema_updates)}, CODE_VERSION,
                        {k: v for k, v in net.state_dict().items() if not k.startswith("net.")})
 
+    def from_release() -> tuple[dict, TrainLog] | None:
+        """Continue from the released weights when they are this very model (same identity)."""
+        try:
+            state = load_weights(weights_name(cfg.env), identity)
+        except WeightsError:
+            return None
+        # only the EMA ships: the raw network restarts from it, which costs little this late in training
+        cache.save("video_diffusion.snapshot", {**identity, "step": int(state["ema_updates"])}, CODE_VERSION, state)
+        return {**state, **_net_from_ema(state)}, TrainLog.from_curve(weights_info(weights_name(cfg.env))["training_curve"])
+
     return train_resumable("video_diffusion", identity, CODE_VERSION, model, make_loss, cfg.steps, cfg.lr, 0.0,
-                           cfg.seed, minutes, cache, after_step=after_step, extendable=True)
+                           cfg.seed, minutes, cache, after_step=after_step, extendable=True, warm_start=from_release)
 
 
 def untrained(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: LanguageModel) -> VideoDiffusion:
@@ -283,12 +294,13 @@ def snapshots(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: Langua
               cache: ArtifactCache | None = None) -> dict[int, VideoDiffusion]:
     """The EMA snapshots saved so far during training, by step (for the accuracy-vs-time curve)."""
     cache = cache or ArtifactCache()
-    identity, found, step = _identity(cfg, autoencoder, lm), {}, cfg.snapshot_every
-    while (state := cache.load("video_diffusion.snapshot", {**identity, "step": step}, CODE_VERSION)) is not None:
-        model = VideoDiffusion(cfg, autoencoder.cfg.latent_channels, lm.cfg.dim)
-        model.load_state_dict({**state, **_net_from_ema(state)})
-        found[step] = model.eval()
-        step += cfg.snapshot_every
+    identity, found = _identity(cfg, autoencoder, lm), {}
+    for step in range(cfg.snapshot_every, cfg.steps + 1, cfg.snapshot_every):
+        # a run warm-started from released weights has no snapshots before its starting step
+        if (state := cache.load("video_diffusion.snapshot", {**identity, "step": step}, CODE_VERSION)) is not None:
+            model = VideoDiffusion(cfg, autoencoder.cfg.latent_channels, lm.cfg.dim)
+            model.load_state_dict({**state, **_net_from_ema(state)})
+            found[step] = model.eval()
     return found
 
 

@@ -9,7 +9,7 @@ from hip_lite.cache import ArtifactCache, artifact_key, source_hash
 from hip_lite.figures import figures_dir, save_figure, save_result, load_result
 from hip_lite.scales import get_scale
 from hip_lite.seeding import set_seed
-from hip_lite.training import train_resumable
+from hip_lite.training import TrainLog, train_resumable
 from hip_lite.weights import WeightsError, load_weights, save_weights, weights_info
 
 
@@ -112,23 +112,47 @@ def test_set_seed_makes_everything_repeatable():
     assert a == (random.random(), np.random.rand(), torch.rand(1).item())
 
 
+def _regression_run(steps, cache, warm_start=None):
+    """An extendable run of a linear regression (data and init fixed by seed 0)."""
+    torch.manual_seed(0)
+    model = torch.nn.Linear(3, 1)
+    x, y = torch.randn(64, 3), torch.randn(64, 1)
+
+    def make_loss(_):
+        def loss(net, rng):
+            idx = rng.integers(0, 64, 8)
+            return ((net(x[idx]) - y[idx]) ** 2).mean()
+        return loss
+    return train_resumable("extendable", {"budget": "not in the key"}, "v1", model, make_loss, steps, 1e-2,
+                           cache=cache, extendable=True, warm_start=warm_start)
+
+
 def test_extendable_training_continues_a_finished_run(tmp_path):
     """A longer budget continues the finished run, exactly as one uninterrupted run would go."""
-    def run(steps, cache):
-        torch.manual_seed(0)
-        model = torch.nn.Linear(3, 1)
-        x, y = torch.randn(64, 3), torch.randn(64, 1)
-
-        def make_loss(_):
-            def loss(net, rng):
-                idx = rng.integers(0, 64, 8)
-                return ((net(x[idx]) - y[idx]) ** 2).mean()
-            return loss
-        return train_resumable("extendable", {"budget": "not in the key"}, "v1", model, make_loss, steps, 1e-2,
-                               cache=cache, extendable=True)
     extended = ArtifactCache(tmp_path / "extended")
-    short, longer = run(30, extended), run(50, extended)
-    straight = run(50, ArtifactCache(tmp_path / "straight"))
+    short, longer = _regression_run(30, extended), _regression_run(50, extended)
+    straight = _regression_run(50, ArtifactCache(tmp_path / "straight"))
     assert len(short.log.losses) == 30 and longer.log.losses[:30] == short.log.losses
     assert longer.log.losses == straight.log.losses
     assert all(torch.equal(a, b) for a, b in zip(longer.model.state_dict().values(), straight.model.state_dict().values()))
+
+
+def test_warm_start_continues_released_weights_on_an_empty_cache(tmp_path):
+    """A fresh machine (empty cache) continues from given weights and their log, not from scratch."""
+    released = _regression_run(30, ArtifactCache(tmp_path / "first"))
+    offered = []
+
+    def warm_start():
+        offered.append(1)
+        return released.model.state_dict(), TrainLog.from_curve(released.log.curve(window=5, points=10))
+    fresh = ArtifactCache(tmp_path / "fresh")
+    continued = _regression_run(50, fresh, warm_start)
+    assert offered == [1] and continued.log.steps_done == 50
+    assert continued.log.steps[-20:] == list(range(30, 50))
+    # its first step starts from the released weights: the same loss as step 30 of an uninterrupted run
+    straight = _regression_run(50, ArtifactCache(tmp_path / "straight"))
+    assert continued.log.losses[-20] == straight.log.losses[30]
+    _regression_run(50, fresh, warm_start)   # finished in the cache: not offered again
+    assert offered == [1]
+    # no warm start offered (None) trains from scratch
+    assert _regression_run(50, ArtifactCache(tmp_path / "none"), lambda: None).log.steps[0] == 0

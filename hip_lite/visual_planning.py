@@ -3,7 +3,8 @@
 `VideoPlanner.plan(observations, subgoals)` samples tau_x ~ p_phi(tau_x | w, x_1) with guided DDIM
 (diffusion.ddim_sample) and decodes it; `evaluate_plans` measures plans on unseen-task subgoals in
 the simulator: FVD-proxy and final-frame error against the oracle's trajectory from the same start,
-and whether the inverse dynamics, following the plan, actually achieves the subgoal.
+whether the inverse dynamics, following the plan, actually achieves the subgoal, and where it picks
+and places compared with the oracle.
 """
 from __future__ import annotations
 
@@ -115,6 +116,41 @@ def follow_plans(env_name: str, cases: list[SubgoalCase], plans: np.ndarray, inv
     return done
 
 
+def suction_points(env, states: np.ndarray) -> np.ndarray | None:
+    """Table-plane tip positions (m) where the suction first switches on (the pick) and where it is last
+    on (the place), for a trajectory of robot states; None if the suction never switches on."""
+    on = np.flatnonzero(states[:, 6] > 0.5)
+    if len(on) == 0:
+        return None
+    return np.stack([env.robot.fk_tip(states[on[0], :6])[:2], env.robot.fk_tip(states[on[-1], :6])[:2]])
+
+
+def grasp_errors(env_name: str, cases: list[SubgoalCase], plans: np.ndarray, inverse_dynamics,
+                 seed: int = 0) -> dict:
+    """Where each plan picks and places, against the oracle's trajectory from the same start.
+
+    A graded view of what plan success (0 or 1) hides: both videos are read by the same inverse
+    dynamics, and the tip position (forward kinematics) where the suction switches on and off is
+    compared, in cm on the table. `shuffled` scores the oracle trajectory of another case as the plan:
+    the error of a plan that moves plausibly but ignores the scene and the subgoal.
+    """
+    domain = get_domain(env_name)
+    with domain.make_env() as env:
+        env.reset(cases[0].task)     # forward kinematics only needs the robot
+        ours = [suction_points(env, inverse_dynamics.predict_states(plan)) for plan in plans]
+        oracle = [suction_points(env, inverse_dynamics.predict_states(c.oracle_video)) for c in cases]
+    others = [oracle[j] for j in np.random.default_rng(seed).permutation(len(cases))]
+    return {**_median_errors(ours, oracle), "suction_used": float(np.mean([o is not None for o in ours])),
+            "shuffled": _median_errors(others, oracle), "cases": len(cases)}
+
+
+def _median_errors(points: list, targets: list) -> dict:
+    """Median pick and place distance (cm) over the pairs where both trajectories used the suction."""
+    pairs = [100 * np.linalg.norm(a - b, axis=1) for a, b in zip(points, targets) if a is not None and b is not None]
+    pick, place = np.median(np.stack(pairs), axis=0) if pairs else (float("nan"), float("nan"))
+    return {"pick_cm": float(pick), "place_cm": float(place)}
+
+
 def plan_cases(planner: VideoPlanner, cases: list[SubgoalCase], batch: int = 16, seed: int = 0,
                **kwargs) -> tuple[np.ndarray, float]:
     """Plans for every case and the sampling time per plan (s)."""
@@ -134,11 +170,15 @@ def final_frame_error(plans: np.ndarray, truths: np.ndarray) -> float:
 def evaluate_plans(planner: VideoPlanner, env_name: str, cases: list[SubgoalCase], inverse_dynamics, fvd_encoder,
                    seed: int = 0, **guidance) -> dict:
     """FVD-proxy and final-frame error against the oracle's trajectories, plan success through p_psi,
-    and sampling time per plan, for one guidance setting (omega, omega_prime, steps)."""
+    pick and place errors (`grasp_errors`) and sampling time per plan, for one guidance setting
+    (omega, omega_prime, steps)."""
     from hip_lite.video_metrics import fvd_proxy
 
     plans, seconds = plan_cases(planner, cases, seed=seed, **guidance)
     truths = np.stack([c.oracle_video for c in cases])
+    grasp = grasp_errors(env_name, cases, plans, inverse_dynamics, seed)
     return {"fvd_proxy": fvd_proxy(fvd_encoder, truths, plans), "final_frame_error": final_frame_error(plans, truths),
             "plan_success": float(follow_plans(env_name, cases, plans, inverse_dynamics).mean()),
-            "seconds_per_plan": seconds, "cases": len(cases), "plans": plans}
+            "pick_error_cm": grasp["pick_cm"], "place_error_cm": grasp["place_cm"],
+            "shuffled_pick_error_cm": grasp["shuffled"]["pick_cm"], "shuffled_place_error_cm": grasp["shuffled"]["place_cm"],
+            "suction_used": grasp["suction_used"], "seconds_per_plan": seconds, "cases": len(cases), "plans": plans}

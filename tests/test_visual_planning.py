@@ -137,3 +137,18 @@ def test_frechet_distance():
     a = rng.standard_normal((400, 4))
     assert frechet_distance(a, a) == pytest.approx(0.0, abs=1e-8)
     assert frechet_distance(a, a + np.array([3.0, 0, 0, 0])) == pytest.approx(9.0, rel=1e-6)
+
+
+def test_grasp_errors_of_the_oracles_own_trajectories():
+    """The oracle's videos as plans pick and place where the oracle does (to the inverse dynamics'
+    precision); another case's trajectory misses; a still video never uses the suction."""
+    from hip_lite import inverse_dynamics, visual_planning as vp
+
+    cases = vp.unseen_subgoal_cases("paint-block", 2)
+    model = inverse_dynamics.load_released("paint-block", "resnet")
+    oracle = vp.grasp_errors("paint-block", cases, np.stack([c.oracle_video for c in cases]), model)
+    assert oracle["suction_used"] == 1.0 and oracle["pick_cm"] < 1.0 and oracle["place_cm"] < 1.0
+    assert oracle["shuffled"]["pick_cm"] > 5.0
+    still = np.stack([np.repeat(c.observation[None], len(c.oracle_video), 0) for c in cases])
+    frozen = vp.grasp_errors("paint-block", cases, still, model)
+    assert frozen["suction_used"] == 0.0 and np.isnan(frozen["pick_cm"])

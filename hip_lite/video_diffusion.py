@@ -280,12 +280,13 @@ def untrained(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: Langua
 
 @torch.no_grad()
 def denoising_loss(model: VideoDiffusion, autoencoder: TriplaneAutoencoder, lm: LanguageModel, env: str,
-                   train_tasks: int, seed: int = 0, draws: int = 4) -> float:
-    """The training loss over all of D_video's latents with fixed noise (`draws` noise draws each):
-    a low-variance number to compare a model before and after training (minibatch losses are noisy)."""
+                   train_tasks: int, seed: int = 0, draws: int = 4, limit: int = 256) -> float:
+    """The training loss over D_video's first `limit` latents (all of a ci dataset) with fixed noise
+    (`draws` noise draws each): a low-variance number to compare a model before and after training
+    (minibatch losses are noisy); the limit keeps it to seconds on a full-scale dataset."""
     data = encode_video_dataset(autoencoder, env, train_tasks, seed)
-    z, first = [(data[key] - data["mean"]) / data["std"] for key in ("z", "first")]
-    tokens, mask = SubgoalTokens(lm)(data["subgoals"])
+    z, first = [((data[key] - data["mean"]) / data["std"])[:limit] for key in ("z", "first")]
+    tokens, mask = SubgoalTokens(lm)(data["subgoals"][:limit])
     rng = np.random.default_rng([seed, 99])
     return float(np.mean([model.loss(z, first, tokens, mask, rng).item() for _ in range(draws)]))
 

@@ -139,7 +139,10 @@ def grasp_errors(env_name: str, cases: list[SubgoalCase], plans: np.ndarray, inv
         env.reset(cases[0].task)     # forward kinematics only needs the robot
         ours = [suction_points(env, inverse_dynamics.predict_states(plan)) for plan in plans]
         oracle = [suction_points(env, inverse_dynamics.predict_states(c.oracle_video)) for c in cases]
-    others = [oracle[j] for j in np.random.default_rng(seed).permutation(len(cases))]
+    order = np.random.default_rng(seed).permutation(len(cases))
+    others = [None] * len(cases)
+    for i, j in zip(order, np.roll(order, 1)):      # a cyclic shift: no case is paired with itself
+        others[i] = oracle[j]
     return {**_median_errors(ours, oracle), "suction_used": float(np.mean([o is not None for o in ours])),
             "shuffled": _median_errors(others, oracle), "cases": len(cases)}
 

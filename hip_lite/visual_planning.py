@@ -17,7 +17,7 @@ import torch
 from hip_lite import diffusion
 from hip_lite.envs import get_domain
 from hip_lite.oracle import oracle_states
-from hip_lite.robot import actions_from_states
+from hip_lite.robot import N_JOINTS, actions_from_states
 from hip_lite.scales import FRAMES_PER_SUBGOAL
 from hip_lite.trajectory_classifier import TrajectoryClassifier
 from hip_lite.video_autoencoder import TriplaneAutoencoder, tiled_first_frames
@@ -119,10 +119,10 @@ def follow_plans(env_name: str, cases: list[SubgoalCase], plans: np.ndarray, inv
 def suction_points(env, states: np.ndarray) -> np.ndarray | None:
     """Table-plane tip positions (m) where the suction first switches on (the pick) and where it is last
     on (the place), for a trajectory of robot states; None if the suction never switches on."""
-    on = np.flatnonzero(states[:, 6] > 0.5)
+    on = np.flatnonzero(states[:, N_JOINTS] > 0.5)
     if len(on) == 0:
         return None
-    return np.stack([env.robot.fk_tip(states[on[0], :6])[:2], env.robot.fk_tip(states[on[-1], :6])[:2]])
+    return np.stack([env.robot.fk_tip(states[i, :N_JOINTS])[:2] for i in (on[0], on[-1])])
 
 
 def grasp_errors(env_name: str, cases: list[SubgoalCase], plans: np.ndarray, inverse_dynamics,

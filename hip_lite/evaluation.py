@@ -40,3 +40,16 @@ def evaluate(env: str, planner: str, split: str, tasks: int, seed: int = 0, scal
     return {"env": env, "planner": planner, "split": split, "tasks": tasks, "seed": seed, "scale": scale,
             "success_rate": float(np.mean(successes)) if successes else 0.0,
             "results": sorted(rows, key=lambda r: r["task"]), "timing": timer.summary()}
+
+
+def mean_and_stderr(values) -> tuple[float, float]:
+    """Mean and standard error over seeds (the paper's +-); the error is 0 for a single seed."""
+    v = np.asarray(values, dtype=float)
+    return float(v.mean()), float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else 0.0
+
+
+def success_over_seeds(env: str, planner: str, split: str, tasks: int, seeds, scale: str = "ci",
+                       workers: int = 1) -> tuple[float, float]:
+    """Success rate of `planner` on `tasks` tasks per seed: (mean, standard error) over `seeds`."""
+    return mean_and_stderr([evaluate(env, planner, split, tasks, seed=s, scale=scale, workers=workers)["success_rate"]
+                            for s in seeds])

@@ -120,17 +120,22 @@ class LanguageModel(nn.Module):
         return [self.vocab.stoi[BOS]] + self.vocab.encode(goal) + [self.vocab.stoi[SEP]]
 
     @torch.no_grad()
-    def sample(self, goal: str, n: int, rng: np.random.Generator, temperature: float = 1.0) -> list[str]:
-        """n subgoal samples from p_LLM(w | g), as text (may repeat; may be malformed)."""
+    def sample(self, goal: str, n: int, rng: np.random.Generator, temperature: float = 1.0,
+               allowed: set[str] | None = None) -> list[str]:
+        """n subgoal samples from p_LLM(w | g), as text (may repeat; may be malformed). `allowed`
+        restricts the words it may write (constrained decoding; <eos> is always allowed)."""
         self.eval()
         prompt = self.prompt(goal)
         ids = torch.tensor([prompt] * n)
         done = torch.zeros(n, dtype=torch.bool)
         gen = torch.Generator().manual_seed(int(rng.integers(2**31)))
-        banned = [self.vocab.stoi[t] for t in (PAD, BOS, SEP)]
+        mask = torch.zeros(len(self.vocab))
+        if allowed is not None:
+            mask[:] = float("-inf")
+            mask[[self.vocab.stoi[w] for w in allowed if w in self.vocab.stoi] + [self.vocab.stoi[EOS]]] = 0.0
+        mask[[self.vocab.stoi[t] for t in (PAD, BOS, SEP)]] = float("-inf")
         while ids.shape[1] < self.cfg.context and not done.all():
-            logits = self(ids)[:, -1] / temperature
-            logits[:, banned] = float("-inf")
+            logits = self(ids)[:, -1] / temperature + mask
             probs = F.softmax(logits, dim=-1)
             nxt = torch.multinomial(probs, 1, generator=gen).squeeze(1)
             nxt = torch.where(done, torch.full_like(nxt, self.vocab.stoi[PAD]), nxt)

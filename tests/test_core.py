@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from hip_lite.cache import ArtifactCache, artifact_key, source_hash
+from hip_lite.evaluation import mean_and_stderr
 from hip_lite.figures import figures_dir, save_figure, save_result, load_result
 from hip_lite.scales import get_scale
 from hip_lite.seeding import set_seed
@@ -156,3 +157,9 @@ def test_warm_start_continues_released_weights_on_an_empty_cache(tmp_path):
     assert offered == [1]
     # no warm start offered (None) trains from scratch
     assert _regression_run(50, ArtifactCache(tmp_path / "none"), lambda: None).log.steps[0] == 0
+
+
+def test_mean_and_stderr_over_seeds():
+    mean, se = mean_and_stderr([1.0, 0.0, 0.5])
+    assert mean == pytest.approx(0.5) and se == pytest.approx(0.5 / np.sqrt(3))   # sample std 0.5
+    assert mean_and_stderr([0.8]) == (0.8, 0.0)

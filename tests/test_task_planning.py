@@ -8,6 +8,7 @@ from hip_lite import language
 from hip_lite import task_planning as tp
 from hip_lite.cache import ArtifactCache
 from hip_lite.envs import get_domain
+from hip_lite.envs.base import words
 
 
 @pytest.fixture(scope="module")
@@ -58,6 +59,16 @@ def test_proposer_returns_distinct_well_formed_subgoals_deterministically(small_
     for w in first:
         paint_block.parse_subgoal(w)             # raises on a malformed one
     assert proposer.samples % 6 == 0 and proposer.samples > 0
+    allowed = set(words(goal)) | set(paint_block.subgoal_words)
+    assert all(set(words(w)) <= allowed for w in first)   # copy-constrained decoding
+
+
+def test_constrained_sampling_writes_only_allowed_words(small_lm, paint_block):
+    goal = paint_block.goal_text(paint_block.sample_tasks("unseen", 1, 0)[0])
+    samples = small_lm.sample(goal, 16, np.random.default_rng(0), allowed={"place", "red", "block"})
+    assert all(set(words(w)) <= {"place", "red", "block", "<bos>"} for w in samples)
+    free = small_lm.sample(goal, 16, np.random.default_rng(0))
+    assert any(not set(words(w)) <= {"place", "red", "block", "<bos>"} for w in free)
 
 
 def test_text_encoder_features(small_lm):

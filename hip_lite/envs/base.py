@@ -38,6 +38,7 @@ class Domain(abc.ABC):
     name: str
     num_candidates: int          # M, the number of subgoal candidates the LM proposes
     max_subgoals: int            # episode budget in subgoals
+    subgoal_words: tuple[str, ...] = ()   # the subgoal grammar's own words; the rest a subgoal copies from its goal
 
     @abc.abstractmethod
     def sample_task(self, rng: np.random.Generator, split: str):

@@ -71,7 +71,8 @@ def _unknown_object_error(what: str) -> ValueError:
 
 class ObjectArrange(Domain):
     name = "object-arrange"
-    num_candidates = 5
+    num_candidates = 8   # every subgoal a text-only planner can name: 4 targets x {blue, brown} box
+    subgoal_words = ("place", "in", "blue", "brown", "box")
     max_subgoals = 8
 
     def sample_task(self, rng: np.random.Generator, split: str) -> ObjectArrangeTask:

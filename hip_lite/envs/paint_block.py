@@ -71,6 +71,7 @@ _SUBGOAL_RE = re.compile(r"^place (\w+) block (in|on|left of|right of) (\w+) (bl
 class PaintBlock(Domain):
     name = "paint-block"
     num_candidates = 6
+    subgoal_words = ("place", "white", "block", "in", "on", "left", "right", "of", "bowl", "brown", "box")
     max_subgoals = 9
 
     def sample_task(self, rng: np.random.Generator, split: str) -> PaintBlockTask:

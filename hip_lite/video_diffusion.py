@@ -197,6 +197,14 @@ class VideoDiffusion(nn.Module):
         per_sample = ((v - diffusion.v_target(z0, k, noise)) ** 2).mean(dim=(1, 2, 3))
         return (diffusion.min_snr_weight(k) * per_sample).mean()
 
+    @torch.no_grad()
+    def denoising_errors(self, z0, first, text, text_mask, k, noise) -> torch.Tensor:
+        """Per-sample weighted v-prediction error of the EMA network at the given (k, noise), text kept:
+        a Monte-Carlo estimate of the negative ELBO up to weights and constants, for comparing how
+        well different texts explain the same video (appendix E.1's likelihood comparator)."""
+        v = self.ema(diffusion.q_sample(z0, k, noise), k, first, text, text_mask)
+        return diffusion.min_snr_weight(k) * ((v - diffusion.v_target(z0, k, noise)) ** 2).mean(dim=(1, 2, 3))
+
     def denoiser(self, first, text, text_mask) -> diffusion.Denoiser:
         """(eps_uncond, eps_cond) from the EMA network, both in one batched call."""
         B = len(first)

@@ -63,6 +63,28 @@ class VideoPlanner:
         return videos
 
 
+@torch.no_grad()
+def elbo_choice(planner: VideoPlanner, videos: np.ndarray, candidates: list[list[str]], draws: int = 8,
+                seed: int = 0) -> np.ndarray:
+    """Task planning by video likelihood (appendix E.1): for each video (N,T,H,W,3), the index of the
+    candidate subgoal under which it is most likely, i.e. whose denoising error is lowest. Every
+    candidate of a video sees the same `draws` (k, noise) pairs, so their difference is not noise."""
+    model, ae = planner.model, planner.autoencoder
+    z0 = model.standardise(ae.encode_numpy(videos))
+    first = model.standardise(ae.encode_numpy(tiled_first_frames(videos)))
+    rng = np.random.default_rng(seed)
+    choices = []
+    for i, cands in enumerate(candidates):
+        n = len(cands) * draws
+        k = torch.from_numpy(rng.integers(0, diffusion.K, draws)).repeat(len(cands))
+        noise = torch.from_numpy(rng.standard_normal((draws, *z0.shape[1:])).astype(np.float32)).repeat(len(cands), 1, 1, 1)
+        text, mask = planner.tokens([c for c in cands for _ in range(draws)])
+        errors = model.denoising_errors(z0[i:i + 1].expand(n, -1, -1, -1), first[i:i + 1].expand(n, -1, -1, -1),
+                                        text, mask, k, noise)
+        choices.append(int(errors.view(len(cands), draws).mean(1).argmin()))
+    return np.array(choices)
+
+
 # --- evaluation on unseen subgoals ------------------------------------------------------------------------
 @dataclass
 class SubgoalCase:

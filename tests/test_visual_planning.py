@@ -152,3 +152,20 @@ def test_grasp_errors_of_the_oracles_own_trajectories():
     still = np.stack([np.repeat(c.observation[None], len(c.oracle_video), 0) for c in cases])
     frozen = vp.grasp_errors("paint-block", cases, still, model)
     assert frozen["suction_used"] == 0.0 and np.isnan(frozen["pick_cm"])
+
+
+def test_elbo_choice_does_not_depend_on_the_candidates_order():
+    """All candidates of a video share the same noise draws, so the winner is a property of the texts."""
+    from hip_lite import visual_planning as vp
+    from hip_lite.envs import get_domain
+
+    planner = vp.VideoPlanner.released("paint-block")
+    cases = vp.unseen_subgoal_cases("paint-block", 1)[:2]
+    videos = np.stack([c.oracle_video for c in cases])
+    domain = get_domain("paint-block")
+    candidates = [domain.candidate_subgoals(domain.goal_text(c.task)) for c in cases]
+    chosen = vp.elbo_choice(planner, videos, candidates, draws=4)
+    flipped = vp.elbo_choice(planner, videos, [c[::-1] for c in candidates], draws=4)
+    assert [c[i] for c, i in zip(candidates, chosen)] == [c[::-1][i] for c, i in zip(candidates, flipped)]
+    same = vp.elbo_choice(planner, videos[:1], [[candidates[0][0]] * 3], draws=4)
+    assert same.tolist() == [0]   # equal texts tie; the first wins

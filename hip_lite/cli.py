@@ -86,6 +86,8 @@ def _train(args) -> None:
     get_domain(args.env)
     result = train_model(args.model, args.env, args.scale, args.minutes, args.workers, args.release)
     state = "done" if result.done else "stopped early (rerun the same command to continue)"
+    if result.from_release:
+        state = "the released weights match this model, nothing to train (delete them from hip_lite/weights/ to retrain)"
     print(f"{args.model} on {args.env} at scale {args.scale}: step {result.log.steps_done}, "
           f"last loss {result.log.smoothed()[-1]:.4f}, {state}")
 

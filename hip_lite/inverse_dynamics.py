@@ -17,7 +17,7 @@ from hip_lite.datasets import OracleDataset, load_dataset
 from hip_lite.encoders import EncoderConfig, load_init, make_encoder
 from hip_lite.robot import N_JOINTS, STATE_DIM, actions_from_states
 from hip_lite.scales import get_scale
-from hip_lite.training import TrainResult, train_resumable
+from hip_lite.training import TrainResult, released_run, train_resumable
 from hip_lite.weights import load_weights, save_weights
 
 # The cache key's code version. Bump it when a change alters what training produces; an explicit
@@ -104,7 +104,8 @@ def train_inverse_dynamics(cfg: InverseDynamicsConfig, minutes: float | None = N
         return loss_fn
 
     return train_resumable("inverse_dynamics", asdict(cfg), CODE_VERSION, model, make_loss, cfg.steps,
-                           cfg.lr, cfg.weight_decay, cfg.seed, minutes, cache)
+                           cfg.lr, cfg.weight_decay, cfg.seed, minutes, cache,
+                           warm_start=released_run(weights_name(cfg.env, cfg.encoder.kind), asdict(cfg)))
 
 
 def retrain_command(env: str, encoder: str) -> str:

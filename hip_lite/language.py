@@ -22,7 +22,7 @@ from hip_lite.cache import ArtifactCache
 from hip_lite.envs import get_domain
 from hip_lite.envs.base import words
 from hip_lite.scales import get_scale
-from hip_lite.training import TrainResult, train_resumable
+from hip_lite.training import TrainResult, released_run, train_resumable
 from hip_lite.weights import load_weights, save_weights
 
 PAD, BOS, SEP, EOS = "<pad>", "<bos>", "<sep>", "<eos>"
@@ -237,7 +237,7 @@ def train_language_model(cfg: LanguageModelConfig, minutes: float | None = None,
 
     config = {**asdict(cfg), "vocab": vocab.itos}
     return train_resumable("language_model", config, CODE_VERSION, model, make_loss, cfg.steps, cfg.lr, 0.0,
-                           cfg.seed, minutes, cache)
+                           cfg.seed, minutes, cache, warm_start=released_run(WEIGHTS_NAME, config))
 
 
 WEIGHTS_NAME = "language_model"

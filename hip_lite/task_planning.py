@@ -23,7 +23,7 @@ from hip_lite.envs import get_domain
 from hip_lite.envs.base import words
 from hip_lite.language import LanguageModel
 from hip_lite.scales import get_scale
-from hip_lite.training import TrainResult, train_resumable
+from hip_lite.training import TrainResult, released_run, train_resumable
 from hip_lite.weights import fingerprint
 
 CODE_VERSION = "subgoal-classifier-3"  # 2: goal <sep> summary state; 3: per-word candidate states in context
@@ -193,8 +193,9 @@ def train_classifier(cfg: ClassifierConfig, lm: LanguageModel, minutes: float | 
             return F.cross_entropy(net(images[idx], goal[idx], cand[idx]), labels[idx])
         return loss_fn
 
-    return train_resumable("subgoal_classifier", _config_with_lm(cfg, lm), CODE_VERSION, model, make_loss,
-                           cfg.steps, cfg.lr, cfg.weight_decay, cfg.seed, minutes, cache)
+    identity = _config_with_lm(cfg, lm)
+    return train_resumable("subgoal_classifier", identity, CODE_VERSION, model, make_loss, cfg.steps, cfg.lr,
+                           cfg.weight_decay, cfg.seed, minutes, cache, warm_start=released_run(weights_name(cfg.env), identity))
 
 
 @torch.no_grad()

@@ -47,7 +47,7 @@ class TrainLog:
     @classmethod
     def from_curve(cls, curve: dict) -> "TrainLog":
         """The thinned curve of released weights as the start of a log that a warm-started run extends."""
-        return cls(list(curve["steps"]), list(curve["loss"]), list(curve["seconds"]))
+        return cls(list(curve["steps"]), list(curve["loss"]), list(curve.get("seconds", [0.0] * len(curve["steps"]))))
 
     def curve(self, window: int = 50, points: int = 200) -> dict:
         """A smoothed, thinned loss curve (steps, loss, seconds) small enough for a weights' metadata."""
@@ -66,6 +66,21 @@ class TrainResult:
     model: torch.nn.Module
     log: TrainLog
     done: bool       # False when --minutes ran out first; rerun to continue
+    from_release: bool = False   # the released weights, taken as they are (nothing was trained)
+
+
+def released_run(weights: str, identity: Any) -> Callable[[], tuple[dict, TrainLog] | None]:
+    """A `warm_start` for train_resumable: the released weights `weights`, with their loss curve as
+    the log, when they were trained with exactly this `identity`; None otherwise."""
+    def warm() -> tuple[dict, TrainLog] | None:
+        from hip_lite.weights import WeightsError, load_weights, weights_info
+
+        try:
+            state = load_weights(weights, identity)
+        except WeightsError:
+            return None
+        return state, TrainLog.from_curve(weights_info(weights)["training_curve"])
+    return warm
 
 
 def lr_at(step: int, steps: int, lr: float, warmup: int = 100, decay: bool = True) -> float:
@@ -101,23 +116,29 @@ def train_resumable(name: str, config: Any, code_version: str, model: torch.nn.M
     constant learning rate that model is exactly what a smaller budget would have produced.
 
     `warm_start()`: when the cache holds neither a checkpoint nor a finished run, it may return
-    (state_dict, log) to continue from, e.g. the released weights of the same model (the cache does not
-    survive a fresh machine, the weights in the repository do); the optimiser then starts afresh.
+    (state_dict, log), e.g. the released weights of the same model (`released_run`: the cache does not
+    survive a fresh machine, the weights in the repository do). Released weights of a fixed budget are a
+    finished run and are returned as they are, without loading any data; an extendable run continues
+    from them up to `steps`, with a fresh optimiser.
     """
     cache = cache or ArtifactCache()
     final = cache.load(name, config, code_version)
     if final is not None and (not extendable or final["log"].steps_done >= steps):
         model.load_state_dict(final["model"])
         return TrainResult(model.eval(), final["log"], True)
+    ckpt = cache.load(name + ".checkpoint", config, code_version)
+    warm = warm_start() if final is None and ckpt is None and warm_start is not None else None
+    if warm is not None and (not extendable or warm[1].steps_done >= steps):
+        model.load_state_dict(warm[0])
+        return TrainResult(model.eval(), warm[1], True, from_release=True)
     loss_fn = make_loss(model)
     optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay)
-    ckpt = cache.load(name + ".checkpoint", config, code_version)
     start_step, log = 0, TrainLog()
     if ckpt is not None:
         model.load_state_dict(ckpt["model"])
         optimizer.load_state_dict(ckpt["optimizer"])
         start_step, log = ckpt["step"], ckpt["log"]
-    elif final is None and warm_start is not None and (warm := warm_start()) is not None:
+    elif warm is not None:
         model.load_state_dict(warm[0])
         log = warm[1]
         start_step = log.steps_done

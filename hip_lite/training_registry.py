@@ -10,7 +10,7 @@ def _inverse_dynamics(encoder: str):
         from hip_lite import inverse_dynamics as inv
 
         result = inv.train_inverse_dynamics(inv.inverse_dynamics_config(env, encoder, scale), minutes, workers)
-        if release and result.done and get_scale(scale).name == "full":
+        if release and result.done and not result.from_release and get_scale(scale).name == "full":
             inv.release(result)
         return result
     return train
@@ -20,7 +20,7 @@ def _language_model(env: str, scale: str, minutes: float | None, workers: int, r
     from hip_lite import language
 
     result = language.train_language_model(language.language_model_config(scale), minutes)
-    if release and result.done and get_scale(scale).name == "full":
+    if release and result.done and not result.from_release and get_scale(scale).name == "full":
         language.release(result)
     return result
 
@@ -31,7 +31,7 @@ def _subgoal_classifier(env: str, scale: str, minutes: float | None, workers: in
     lm = language.load_released() if get_scale(scale).name == "full" else \
         language.train_language_model(language.language_model_config(scale)).model
     result = task_planning.train_classifier(task_planning.classifier_config(env, scale), lm, minutes, workers)
-    if release and result.done and get_scale(scale).name == "full":
+    if release and result.done and not result.from_release and get_scale(scale).name == "full":
         task_planning.release(result, lm)
     return result
 
@@ -40,7 +40,7 @@ def _video_autoencoder(env: str, scale: str, minutes: float | None, workers: int
     from hip_lite import video_autoencoder as vae
 
     result = vae.train_autoencoder(vae.autoencoder_config(env, scale), minutes, workers)
-    if release and result.done and get_scale(scale).name == "full":
+    if release and result.done and not result.from_release and get_scale(scale).name == "full":
         vae.release(result)
     return result
 
@@ -60,7 +60,7 @@ def _video_diffusion(env: str, scale: str, minutes: float | None, workers: int, 
     result = vd.train_diffusion(vd.diffusion_config(env, scale), autoencoder, lm, minutes, workers)
     # its step count is a budget (constant learning rate): a run stopped by --minutes is as releasable
     # as a finished one, and a later run continues from the release
-    if release and get_scale(scale).name == "full":
+    if release and not result.from_release and get_scale(scale).name == "full":
         vd.release(result, autoencoder, lm)
     return result
 
@@ -70,7 +70,7 @@ def _trajectory_classifier(env: str, scale: str, minutes: float | None, workers:
 
     autoencoder, _ = _frozen_video_inputs(env, scale)
     result = tc.train_trajectory_classifier(tc.trajectory_classifier_config(env, scale), autoencoder, minutes, workers)
-    if release and result.done and get_scale(scale).name == "full":
+    if release and result.done and not result.from_release and get_scale(scale).name == "full":
         tc.release(result, autoencoder)
     return result
 

@@ -10,7 +10,7 @@ from hip_lite.evaluation import mean_and_stderr
 from hip_lite.figures import figures_dir, save_figure, save_result, load_result
 from hip_lite.scales import get_scale
 from hip_lite.seeding import set_seed
-from hip_lite.training import TrainLog, train_resumable
+from hip_lite.training import TrainLog, released_run, train_resumable
 from hip_lite.weights import WeightsError, load_weights, save_weights, weights_info
 
 
@@ -163,3 +163,25 @@ def test_mean_and_stderr_over_seeds():
     mean, se = mean_and_stderr([1.0, 0.0, 0.5])
     assert mean == pytest.approx(0.5) and se == pytest.approx(0.5 / np.sqrt(3))   # sample std 0.5
     assert mean_and_stderr([0.8]) == (0.8, 0.0)
+
+
+def test_released_weights_of_a_fixed_budget_are_a_finished_run(isolated_outputs, tmp_path):
+    """On an empty cache, released weights of the same identity are returned as they are: no data is
+    loaded and nothing trains (a full-scale notebook on a fresh machine must not retrain for hours)."""
+    torch.manual_seed(0)
+    trained = torch.nn.Linear(3, 1)
+    identity = {"width": 3, "steps": 40}
+    save_weights("fixed", trained.state_dict(), identity, retrain_command="python -m hip_lite train fixed",
+                 half=False, training_curve={"steps": [9, 39], "loss": [1.0, 0.5], "seconds": [1.0, 4.0]})
+
+    def run(identity):
+        def make_loss(_):
+            raise AssertionError("the data was loaded")
+        model = torch.nn.Linear(3, 1)
+        return train_resumable("fixed", identity, "v1", model, make_loss, 40, 1e-2, cache=ArtifactCache(tmp_path),
+                               warm_start=released_run("fixed", identity))
+    result = run(identity)
+    assert result.done and result.from_release and result.log.steps_done == 40
+    assert torch.equal(result.model.weight, trained.weight)
+    with pytest.raises(AssertionError, match="the data was loaded"):
+        run({"width": 3, "steps": 41})   # another identity: released_run offers nothing, so it trains

@@ -70,7 +70,7 @@ class LMProposer(SubgoalProposer):
         allowed = set(words(goal)) | set(self.domain.subgoal_words) if self.copy_goal_words else None
         counts: dict[str, int] = {}   # insertion-ordered: ties go to the first drawn
         draws = self.rounds           # the first `rounds` rounds in one batch, then one round at a time
-        for round_ in range(self.rounds, self.max_rounds + 1):
+        for _ in range(self.rounds, self.max_rounds + 1):
             for w in self.lm.sample(goal, draws * M, rng, self.temperature, allowed):
                 self.samples += 1
                 if not self.well_formed(w):

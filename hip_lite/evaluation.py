@@ -43,9 +43,9 @@ def evaluate(env: str, planner: str, split: str, tasks: int, seed: int = 0, scal
 
 
 def mean_and_stderr(values) -> tuple[float, float]:
-    """Mean and standard error over seeds (the paper's +-); the error is 0 for a single seed."""
+    """Mean and standard error over seeds (the paper's +-); the error is undefined (nan) for one seed."""
     v = np.asarray(values, dtype=float)
-    return float(v.mean()), float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else 0.0
+    return float(v.mean()), float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else float("nan")
 
 
 def success_over_seeds(env: str, planner: str, split: str, tasks: int, seeds, scale: str = "ci",

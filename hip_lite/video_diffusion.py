@@ -157,6 +157,12 @@ class NoiseModel(nn.Module):
         return self.out(self.up1(torch.cat([h, h1], 1), emb))
 
 
+def _weighted_errors(net: "NoiseModel", z0, first, text, text_mask, k, noise) -> torch.Tensor:
+    """Per-sample min-SNR-weighted v-prediction error: the training loss before the batch mean."""
+    v = net(diffusion.q_sample(z0, k, noise), k, first, text, text_mask)
+    return diffusion.min_snr_weight(k) * ((v - diffusion.v_target(z0, k, noise)) ** 2).mean(dim=(1, 2, 3))
+
+
 class VideoDiffusion(nn.Module):
     """The trained network, its EMA copy (used for sampling) and the latent standardisation."""
 
@@ -193,17 +199,14 @@ class VideoDiffusion(nn.Module):
         null, null_mask = self.net.null_tokens(B)
         text = torch.where(drop[:, None, None], null, text)
         text_mask = torch.where(drop[:, None], null_mask, text_mask)
-        v = self.net(diffusion.q_sample(z0, k, noise), k, first, text, text_mask)
-        per_sample = ((v - diffusion.v_target(z0, k, noise)) ** 2).mean(dim=(1, 2, 3))
-        return (diffusion.min_snr_weight(k) * per_sample).mean()
+        return _weighted_errors(self.net, z0, first, text, text_mask, k, noise).mean()
 
     @torch.no_grad()
     def denoising_errors(self, z0, first, text, text_mask, k, noise) -> torch.Tensor:
         """Per-sample weighted v-prediction error of the EMA network at the given (k, noise), text kept:
         a Monte-Carlo estimate of the negative ELBO up to weights and constants, for comparing how
         well different texts explain the same video (appendix E.1's likelihood comparator)."""
-        v = self.ema(diffusion.q_sample(z0, k, noise), k, first, text, text_mask)
-        return diffusion.min_snr_weight(k) * ((v - diffusion.v_target(z0, k, noise)) ** 2).mean(dim=(1, 2, 3))
+        return _weighted_errors(self.ema, z0, first, text, text_mask, k, noise)
 
     def denoiser(self, first, text, text_mask) -> diffusion.Denoiser:
         """(eps_uncond, eps_cond) from the EMA network, both in one batched call."""

@@ -162,7 +162,8 @@ def test_warm_start_continues_released_weights_on_an_empty_cache(tmp_path):
 def test_mean_and_stderr_over_seeds():
     mean, se = mean_and_stderr([1.0, 0.0, 0.5])
     assert mean == pytest.approx(0.5) and se == pytest.approx(0.5 / np.sqrt(3))   # sample std 0.5
-    assert mean_and_stderr([0.8]) == (0.8, 0.0)
+    mean, se = mean_and_stderr([0.8])
+    assert mean == 0.8 and np.isnan(se)
 
 
 def test_released_weights_of_a_fixed_budget_are_a_finished_run(isolated_outputs, tmp_path):

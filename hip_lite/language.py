@@ -11,7 +11,9 @@ model can propose subgoals through the `SubgoalProposer` interface.
 """
 from __future__ import annotations
 
+import heapq
 from dataclasses import asdict, dataclass, replace
+from typing import Callable
 
 import numpy as np
 import torch
@@ -119,6 +121,16 @@ class LanguageModel(nn.Module):
         """<bos> goal <sep>: what the LM continues with a subgoal."""
         return [self.vocab.stoi[BOS]] + self.vocab.encode(goal) + [self.vocab.stoi[SEP]]
 
+    def _word_mask(self, allowed: set[str] | None) -> torch.Tensor:
+        """Additive logit mask: -inf on the special tokens a subgoal never contains and, if `allowed`
+        is given, on every word outside it (<eos> stays allowed)."""
+        mask = torch.zeros(len(self.vocab))
+        if allowed is not None:
+            mask[:] = float("-inf")
+            mask[[self.vocab.stoi[w] for w in allowed if w in self.vocab.stoi] + [self.vocab.stoi[EOS]]] = 0.0
+        mask[[self.vocab.stoi[t] for t in (PAD, BOS, SEP)]] = float("-inf")
+        return mask
+
     @torch.no_grad()
     def sample(self, goal: str, n: int, rng: np.random.Generator, temperature: float = 1.0,
                allowed: set[str] | None = None) -> list[str]:
@@ -129,11 +141,7 @@ class LanguageModel(nn.Module):
         ids = torch.tensor([prompt] * n)
         done = torch.zeros(n, dtype=torch.bool)
         gen = torch.Generator().manual_seed(int(rng.integers(2**31)))
-        mask = torch.zeros(len(self.vocab))
-        if allowed is not None:
-            mask[:] = float("-inf")
-            mask[[self.vocab.stoi[w] for w in allowed if w in self.vocab.stoi] + [self.vocab.stoi[EOS]]] = 0.0
-        mask[[self.vocab.stoi[t] for t in (PAD, BOS, SEP)]] = float("-inf")
+        mask = self._word_mask(allowed)
         while ids.shape[1] < self.cfg.context and not done.all():
             logits = self(ids)[:, -1] / temperature + mask
             probs = F.softmax(logits, dim=-1)
@@ -143,6 +151,49 @@ class LanguageModel(nn.Module):
             ids = torch.cat([ids, nxt[:, None]], dim=1)
         texts = [self.vocab.decode(row[len(prompt):].tolist()) for row in ids]
         return [t if finished else t + " " + BOS for t, finished in zip(texts, done.tolist())]  # unfinished: malformed
+
+    @torch.no_grad()
+    def most_likely(self, goal: str, k: int, allowed: set[str] | None = None,
+                    accept: Callable[[str], bool] = lambda text: True, batch: int = 32,
+                    max_expansions: int = 2048) -> tuple[list[tuple[str, float]], int]:
+        """The k most likely subgoals under p_LLM(w | g) that `accept` takes, with their log-probabilities,
+        best first; and how many texts `accept` rejected that are more likely than the k-th of those.
+
+        Best-first search over prefixes: a prefix's log-probability only falls as it grows, so once k
+        accepted texts score above every open prefix, no unexplored text can beat them: the answer is
+        exact (unless `max_expansions` prefixes were expanded first). `batch` open prefixes are expanded
+        per forward pass.
+        """
+        self.eval()
+        prompt, mask, eos = self.prompt(goal), self._word_mask(allowed), self.vocab.stoi[EOS]
+        frontier: list[tuple[float, list[int]]] = [(0.0, [])]    # heap of (-log p, prefix)
+        found: list[tuple[str, float]] = []
+        rejected: list[float] = []   # log-probabilities of the texts `accept` turned down
+        expansions = 0
+        while frontier and expansions < max_expansions:
+            if len(found) >= k and -frontier[0][0] < found[k - 1][1]:
+                break
+            pops = [heapq.heappop(frontier) for _ in range(min(batch, len(frontier)))]
+            pops = [(c, s) for c, s in pops if len(prompt) + len(s) < self.cfg.context]   # too long: dropped
+            if not pops:
+                continue
+            expansions += len(pops)
+            width = len(prompt) + max(len(s) for _, s in pops)
+            ids = torch.tensor([prompt + s + [self.vocab.stoi[PAD]] * (width - len(prompt) - len(s)) for _, s in pops])
+            last = torch.tensor([len(prompt) + len(s) - 1 for _, s in pops])
+            logp = F.log_softmax(self(ids)[torch.arange(len(pops)), last] + mask, dim=-1)
+            for (cost, prefix), row in zip(pops, logp):
+                for token in torch.nonzero(torch.isfinite(row)).flatten().tolist():
+                    score = -cost + float(row[token])
+                    if token != eos:
+                        heapq.heappush(frontier, (-score, prefix + [token]))
+                    elif accept(text := self.vocab.decode(prefix)):
+                        found.append((text, score))
+                    else:
+                        rejected.append(score)
+            found.sort(key=lambda ts: -ts[1])
+        floor = found[:k][-1][1] if found else float("-inf")
+        return found[:k], sum(score > floor for score in rejected)
 
     @torch.no_grad()
     def encode_text(self, texts: list[str]) -> torch.Tensor:

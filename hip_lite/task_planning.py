@@ -43,18 +43,26 @@ class SubgoalProposer(abc.ABC):
 
 
 class LMProposer(SubgoalProposer):
-    """Samples our small LM with temperature and returns the M most frequent well-formed subgoals.
+    """The M most likely well-formed subgoals of our small LM, p_LLM(w | g), for a goal.
 
-    Ranking by frequency over several rounds of M samples approximates the top-M of p_LLM(w | g):
-    a rare wrong variant does not take a slot from a likely subgoal just by being drawn early.
+    `decoding="top"` (the default) finds them exactly by best-first search
+    (`LanguageModel.most_likely`); `decoding="sample"` draws rounds of M samples with temperature and
+    keeps the M most frequent, which approximates the same top M but misses a subgoal the LM gives
+    1 % or less (measured on unseen object-arrange goals: some "place <object> in blue box" get
+    0.1-4 %, and sampling covered 90.5 % of the correct subgoals against the search's ~100 %).
     `copy_goal_words` constrains decoding to the goal's words plus the subgoal grammar's own
-    (`Domain.subgoal_words`): a small LM otherwise writes object names the goal never mentions
-    (measured on unseen object-arrange goals: 12 % of its candidates), which a few-shot LLM rarely does.
+    (`Domain.subgoal_words`), and accepts a subgoal only if every phrase it copies (a run of words
+    outside the grammar's) is a phrase of the goal: a small LM otherwise writes object names the goal
+    never mentions (12 % of its unseen object-arrange candidates), or splices two of them ("black
+    gadget" from "olive gadget" and "black ball"), which a few-shot LLM rarely does. A text it rejects
+    counts as malformed.
     """
 
-    def __init__(self, lm: LanguageModel, env: str, temperature: float = 1.0, rounds: int = 4,
-                 max_rounds: int = 10, copy_goal_words: bool = True):
-        self.lm, self.domain = lm, get_domain(env)
+    def __init__(self, lm: LanguageModel, env: str, decoding: str = "top", temperature: float = 1.0,
+                 rounds: int = 4, max_rounds: int = 10, copy_goal_words: bool = True):
+        if decoding not in ("top", "sample"):
+            raise ValueError(f"decoding must be 'top' or 'sample', not {decoding!r}")
+        self.lm, self.domain, self.decoding = lm, get_domain(env), decoding
         self.temperature, self.rounds, self.max_rounds = temperature, rounds, max_rounds
         self.copy_goal_words = copy_goal_words
         self.samples = self.malformed = 0
@@ -66,14 +74,27 @@ class LMProposer(SubgoalProposer):
             return False
         return True
 
+    def acceptable(self, goal: str, subgoal: str) -> bool:
+        """Well formed and, with `copy_goal_words`, copying only phrases of the goal."""
+        return self.well_formed(subgoal) and (not self.copy_goal_words or
+                                              copies_goal_phrases(goal, subgoal, self.domain.subgoal_words))
+
     def propose(self, goal: str, M: int, rng: np.random.Generator) -> list[str]:
         allowed = set(words(goal)) | set(self.domain.subgoal_words) if self.copy_goal_words else None
+        if self.decoding == "top":   # deterministic: `rng` is not used
+            found, rejected = self.lm.most_likely(goal, M, allowed, accept=lambda w: self.acceptable(goal, w))
+            self.samples += len(found) + rejected
+            self.malformed += rejected
+            return [text for text, _ in found]
+        return self._most_frequent(goal, M, rng, allowed)
+
+    def _most_frequent(self, goal: str, M: int, rng: np.random.Generator, allowed: set[str] | None) -> list[str]:
         counts: dict[str, int] = {}   # insertion-ordered: ties go to the first drawn
         draws = self.rounds           # the first `rounds` rounds in one batch, then one round at a time
         for _ in range(self.rounds, self.max_rounds + 1):
             for w in self.lm.sample(goal, draws * M, rng, self.temperature, allowed):
                 self.samples += 1
-                if not self.well_formed(w):
+                if not self.acceptable(goal, w):
                     self.malformed += 1
                 else:
                     counts[w] = counts.get(w, 0) + 1
@@ -81,6 +102,19 @@ class LMProposer(SubgoalProposer):
                 break
             draws = 1
         return sorted(counts, key=lambda w: -counts[w])[:M]
+
+
+def copies_goal_phrases(goal: str, subgoal: str, grammar_words) -> bool:
+    """Whether every run of the subgoal's words outside `grammar_words` occurs, in order and
+    contiguous, in the goal ("place red mug in blue box" copies "red mug")."""
+    goal_text = " " + " ".join(words(goal)) + " "
+    runs, run = [], []
+    for w in words(subgoal) + [None]:
+        if w is None or w in grammar_words:
+            runs, run = runs + [run] if run else runs, []
+        else:
+            run.append(w)
+    return all(f" {' '.join(r)} " in goal_text for r in runs)
 
 
 @dataclass(frozen=True)

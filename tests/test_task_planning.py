@@ -50,17 +50,51 @@ def test_lm_training_lowers_the_loss(small_lm_run):
     assert small_lm_run.done and log.smoothed(10)[-1] < 0.5 * log.smoothed(10)[0]
 
 
-def test_proposer_returns_distinct_well_formed_subgoals_deterministically(small_lm, paint_block):
-    proposer = tp.LMProposer(small_lm, "paint-block")
+@pytest.mark.parametrize("decoding", ["top", "sample"])
+def test_proposer_returns_distinct_well_formed_subgoals_deterministically(small_lm, paint_block, decoding):
+    proposer = tp.LMProposer(small_lm, "paint-block", decoding=decoding)
     goal = paint_block.goal_text(paint_block.sample_tasks("unseen", 1, 0)[0])
     first = proposer.propose(goal, 6, np.random.default_rng(3))
     assert first == proposer.propose(goal, 6, np.random.default_rng(3))
     assert 3 <= len(first) == len(set(first)) <= 6
     for w in first:
         paint_block.parse_subgoal(w)             # raises on a malformed one
-    assert proposer.samples % 6 == 0 and proposer.samples > 0
+    assert proposer.samples > 0 and 0 <= proposer.malformed <= proposer.samples
     allowed = set(words(goal)) | set(paint_block.subgoal_words)
     assert all(set(words(w)) <= allowed for w in first)   # copy-constrained decoding
+
+
+def test_most_likely_is_the_exact_top_k(small_lm):
+    """Best-first search against brute force: every text of up to 5 words over a 3-word vocabulary."""
+    goal, allowed = "move kettle, turn on light, open microwave, and open left drawer", ["turn", "on", "light"]
+    texts = [[]]
+    for _ in range(5):
+        texts += [t + [w] for t in texts if len(t) == max(map(len, texts)) for w in allowed]
+    mask = small_lm._word_mask(set(allowed))
+    prompt, eos = small_lm.prompt(goal), small_lm.vocab.stoi[language.EOS]
+
+    def log_p(text):
+        ids = prompt + [small_lm.vocab.stoi[w] for w in text] + [eos]
+        with torch.no_grad():
+            logp = torch.log_softmax(small_lm(torch.tensor([ids[:-1]]))[0] + mask, -1)
+        return sum(float(logp[i - 1, ids[i]]) for i in range(len(prompt), len(ids)))
+
+    brute = sorted(((" ".join(t), log_p(t)) for t in texts), key=lambda ts: -ts[1])[:4]
+    assert brute[0][0] == "turn on light"   # the small LM has learned the one real subgoal here
+    found, rejected = small_lm.most_likely(goal, 4, set(allowed))
+    assert rejected == 0 and all(len(words(t)) <= 5 for t, _ in found)
+    assert [t for t, _ in found] == [t for t, _ in brute]
+    assert np.allclose([s for _, s in found], [s for _, s in brute], atol=1e-4)
+    rest, rejected = small_lm.most_likely(goal, 3, set(allowed), accept=lambda t: t != brute[0][0])
+    assert [t for t, _ in rest] == [t for t, _ in brute[1:4]] and rejected == 1   # what `accept` turns down
+
+
+def test_copied_phrases_must_be_phrases_of_the_goal():
+    goal, grammar = "place blue ball, olive gadget, black ball, and soccer ball in brown box", get_domain("object-arrange").subgoal_words
+    assert tp.copies_goal_phrases(goal, "place black ball in blue box", grammar)
+    assert tp.copies_goal_phrases(goal, "place olive gadget in brown box", grammar)
+    assert not tp.copies_goal_phrases(goal, "place black gadget in blue box", grammar)   # spliced from two names
+    assert not tp.copies_goal_phrases("move kettle, turn on light", "turn on kettle", ())
 
 
 def test_constrained_sampling_writes_only_allowed_words(small_lm, paint_block):

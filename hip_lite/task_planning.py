@@ -238,13 +238,17 @@ def choose(model: SubgoalClassifier, text: TextFeatures, obs: np.ndarray, goal: 
 
 
 @torch.no_grad()
+def predict(model: SubgoalClassifier, text: TextFeatures, data: OracleDataset) -> np.ndarray:
+    """f_phi's choice (a candidate index) for each of a dataset's (x_{i,1}, g, candidates) rows."""
+    model.eval()
+    images, goal, cand, _ = classify_tensors(data, text)
+    return torch.cat([model(images[i:i + 256], goal[i:i + 256], cand[i:i + 256]).argmax(-1)
+                      for i in range(0, len(images), 256)]).numpy()
+
+
 def accuracy(model: SubgoalClassifier, text: TextFeatures, data: OracleDataset) -> float:
     """Subgoal-prediction accuracy on a dataset's (x_{i,1}, g, candidates, label) rows."""
-    model.eval()
-    images, goal, cand, labels = classify_tensors(data, text)
-    preds = torch.cat([model(images[i:i + 256], goal[i:i + 256], cand[i:i + 256]).argmax(-1)
-                       for i in range(0, len(labels), 256)])
-    return float((preds == labels).float().mean())
+    return float(np.mean(predict(model, text, data) == data.labels))
 
 
 def coverage(proposer: SubgoalProposer, data: OracleDataset, M: int, rng: np.random.Generator) -> float:

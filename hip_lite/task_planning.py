@@ -80,14 +80,20 @@ class LMProposer(SubgoalProposer):
         return self.well_formed(subgoal) and (not self.copy_goal_words or
                                               copies_goal_phrases(goal, subgoal, self.domain.subgoal_words))
 
+    def allowed_words(self, goal: str) -> set[str] | None:
+        return set(words(goal)) | set(self.domain.subgoal_words) if self.copy_goal_words else None
+
     def propose(self, goal: str, M: int, rng: np.random.Generator) -> list[str]:
-        allowed = set(words(goal)) | set(self.domain.subgoal_words) if self.copy_goal_words else None
         if self.decoding == "top":   # deterministic: `rng` is not used
-            found, rejected = self.lm.most_likely(goal, M, allowed, accept=lambda w: self.acceptable(goal, w))
-            self.samples += len(found) + rejected
-            self.malformed += rejected
-            return [text for text, _ in found]
-        return self._most_frequent(goal, M, rng, allowed)
+            return [text for text, _ in self.most_likely(goal, M)]
+        return self._most_frequent(goal, M, rng, self.allowed_words(goal))
+
+    def most_likely(self, goal: str, M: int) -> list[tuple[str, float]]:
+        """The M most likely acceptable subgoals with their log-probabilities under the LM, best first."""
+        found, rejected = self.lm.most_likely(goal, M, self.allowed_words(goal), accept=lambda w: self.acceptable(goal, w))
+        self.samples += len(found) + rejected
+        self.malformed += rejected
+        return found
 
     def _most_frequent(self, goal: str, M: int, rng: np.random.Generator, allowed: set[str] | None) -> list[str]:
         counts: dict[str, int] = {}   # insertion-ordered: ties go to the first drawn

@@ -86,7 +86,7 @@ class LMProposer(SubgoalProposer):
     def propose(self, goal: str, M: int, rng: np.random.Generator) -> list[str]:
         if self.decoding == "top":   # deterministic: `rng` is not used
             return [text for text, _ in self.most_likely(goal, M)]
-        return self._most_frequent(goal, M, rng, self.allowed_words(goal))
+        return self._most_frequent(goal, M, rng)
 
     def most_likely(self, goal: str, M: int) -> list[tuple[str, float]]:
         """The M most likely acceptable subgoals with their log-probabilities under the LM, best first."""
@@ -95,7 +95,8 @@ class LMProposer(SubgoalProposer):
         self.malformed += rejected
         return found
 
-    def _most_frequent(self, goal: str, M: int, rng: np.random.Generator, allowed: set[str] | None) -> list[str]:
+    def _most_frequent(self, goal: str, M: int, rng: np.random.Generator) -> list[str]:
+        allowed = self.allowed_words(goal)
         counts: dict[str, int] = {}   # insertion-ordered: ties go to the first drawn
         draws = self.rounds           # the first `rounds` rounds in one batch, then one round at a time
         for _ in range(self.rounds, self.max_rounds + 1):

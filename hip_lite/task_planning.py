@@ -9,6 +9,7 @@ the observation is most likely (the density-ratio view, appendix B.1).
 from __future__ import annotations
 
 import abc
+from collections import Counter
 from itertools import groupby
 from dataclasses import asdict, dataclass, field, replace
 
@@ -19,7 +20,7 @@ from torch.nn import functional as F
 
 from hip_lite.cache import ArtifactCache
 from hip_lite.datasets import OracleDataset, load_dataset
-from hip_lite.encoders import EncoderConfig, make_encoder
+from hip_lite.encoders import EncoderConfig, make_encoder, to_float_images
 from hip_lite.envs import get_domain
 from hip_lite.envs.base import words
 from hip_lite.language import LanguageModel
@@ -131,11 +132,23 @@ class ClassifierConfig:
     lr: float = 1e-3                                # the paper's AdamW settings
     weight_decay: float = 1e-6
     seed: int = 0
+    readout: str = "mlp"      # how candidates meet the image: "mlp" (the paper's, `SubgoalClassifier`) or
+                              # "decoder" (`CandidateDecoder`)
+    mirror: bool = False      # also train on left-right / front-back mirror images (what is in a box survives)
+
+
+# Fields added after the first f_phi releases: left out of the identity at these values, so that
+# those releases (paint-block, kitchen-tasks) still load.
+_LATER_FIELDS = {"readout": "mlp", "mirror": False}
+# object-arrange: the pooled-feature MLP never learned it (it stayed at the image-blind rule's
+# accuracy, see `goal_order_accuracy`), so it gets the decoder on pretrained image tokens, mirrored
+# images and more steps.
+_DOMAIN_FULL = {"object-arrange": dict(readout="decoder", mirror=True, steps=6000)}
 
 
 def classifier_config(env: str, scale: str, train_tasks: int | None = None) -> ClassifierConfig:
-    """`full` (1000 train tasks, 2000 steps) or `ci` (the ci dataset, 150 steps)."""
-    full = ClassifierConfig(env=env)
+    """`full` (1000 train tasks, 2000 steps; object-arrange see `_DOMAIN_FULL`) or `ci` (the ci dataset, 150 steps)."""
+    full = ClassifierConfig(env=env, **_DOMAIN_FULL.get(env, {}))
     cfg = full if get_scale(scale).name == "full" else replace(full, train_tasks=get_scale(scale).train_tasks,
                                                                  steps=150)
     return cfg if train_tasks is None else replace(cfg, train_tasks=train_tasks)
@@ -169,6 +182,75 @@ class SubgoalClassifier(nn.Module):
                            candidates], dim=-1)
         logits = self.mlp(joint).squeeze(-1)
         return logits if mask is None else logits.masked_fill(~mask, float("-inf"))
+
+
+class CandidateDecoder(nn.Module):
+    """f_phi as a small transformer decoder: one query per candidate (its words and the goal) reads
+    the image's spatial tokens (cross-attention) and its rival candidates (self-attention).
+
+    Made for object-arrange, where the right candidate depends on where *its* object is (in a box or
+    not) and on whether the goal's earlier objects are done: a per-candidate spatial look at the
+    image and a view of the other candidates, which pooled image features and an independent MLP
+    score per candidate do not give. Without positional encodings between candidates it stays
+    indifferent to their order.
+
+    The image tokens come from a pretrained, frozen frame encoder (the paper's f_phi starts from an
+    ImageNet ResNet-18; ours from the frame encoder of this domain's video autoencoder, trained on
+    the train tasks' videos). Trained from scratch, the same decoder had not left the image-blind
+    rule's loss after 1,900 steps; on the pretrained tokens its loss fell from the first few hundred.
+    """
+
+    def __init__(self, cfg: ClassifierConfig, goal_dim: int, candidate_dim: int, frame_encoder: nn.Module,
+                 channels: int, dim: int = 128, layers: int = 2, heads: int = 4):
+        super().__init__()
+        self.cfg = cfg
+        self.frames = frame_encoder.requires_grad_(False)       # (3, 48, 64) -> (channels, 12, 16)
+        self.tokens = nn.Conv2d(channels + 2, dim, 1)            # + 2 coordinate channels: where each token is
+        self.query = nn.Linear(goal_dim + candidate_dim, dim)
+        self.layers = nn.ModuleList(nn.TransformerDecoderLayer(dim, heads, 2 * dim, dropout=0.0, batch_first=True,
+                                                               norm_first=True) for _ in range(layers))
+        self.score = nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, 1))
+
+    def image_tokens(self, images: torch.Tensor) -> torch.Tensor:
+        with torch.no_grad():
+            h = self.frames(to_float_images(images))
+        B, _, H, W = h.shape
+        yy, xx = torch.meshgrid(torch.linspace(-1, 1, H), torch.linspace(-1, 1, W), indexing="ij")
+        h = torch.cat([h, yy.expand(B, 1, H, W), xx.expand(B, 1, H, W)], 1)
+        return self.tokens(h).flatten(2).transpose(1, 2)        # (B, H*W, dim)
+
+    def forward(self, images: torch.Tensor, goal: torch.Tensor, candidates: torch.Tensor,
+                mask: torch.Tensor | None = None) -> torch.Tensor:
+        """Same interface as `SubgoalClassifier.forward`."""
+        memory = self.image_tokens(images)
+        q = self.query(torch.cat([goal[:, None].expand(-1, candidates.shape[1], -1), candidates], dim=-1))
+        for layer in self.layers:
+            q = layer(q, memory, tgt_key_padding_mask=None if mask is None else ~mask)
+        logits = self.score(q).squeeze(-1)
+        return logits if mask is None else logits.masked_fill(~mask, float("-inf"))
+
+
+READOUTS = ("mlp", "decoder")
+
+
+def make_classifier(cfg: ClassifierConfig, goal_dim: int, candidate_dim: int) -> nn.Module:
+    """The f_phi named by cfg.readout (the decoder reads the released video autoencoder of cfg.env);
+    raises ValueError listing the valid readouts."""
+    if cfg.readout == "mlp":
+        return SubgoalClassifier(cfg, goal_dim, candidate_dim)
+    if cfg.readout == "decoder":
+        from hip_lite import video_autoencoder
+
+        autoencoder = video_autoencoder.load_released(cfg.env)
+        return CandidateDecoder(cfg, goal_dim, candidate_dim, autoencoder.frame_encoder, 2 * autoencoder.cfg.width)
+    raise ValueError(f"unknown readout {cfg.readout!r}; valid readouts: {', '.join(READOUTS)}")
+
+
+def mirrored(images: torch.Tensor, rng: np.random.Generator) -> torch.Tensor:
+    """Each (B,H,W,3) image flipped left-right and/or front-back, each with probability 1/2."""
+    flip_w, flip_h = (torch.from_numpy(rng.random(len(images)) < 0.5)[:, None, None, None] for _ in range(2))
+    images = torch.where(flip_w, images.flip(2), images)
+    return torch.where(flip_h, images.flip(1), images)
 
 
 class TextFeatures:
@@ -219,7 +301,7 @@ def train_classifier(cfg: ClassifierConfig, lm: LanguageModel, minutes: float | 
     """Train (or resume / load) f_phi on D_classify of `cfg.train_tasks` seen tasks, the LM frozen."""
     torch.manual_seed(cfg.seed)
     text = TextFeatures(lm)
-    model = SubgoalClassifier(cfg, text.goal_dim, text.candidate_dim)
+    model = make_classifier(cfg, text.goal_dim, text.candidate_dim)
 
     def make_loss(_):
         data = load_dataset(cfg.env, cfg.train_tasks, seed=cfg.seed, workers=workers, cache=cache)
@@ -227,16 +309,17 @@ def train_classifier(cfg: ClassifierConfig, lm: LanguageModel, minutes: float | 
 
         def loss_fn(net, rng):
             idx = torch.from_numpy(rng.integers(0, len(labels), cfg.batch_size))
-            return F.cross_entropy(net(images[idx], goal[idx], cand[idx]), labels[idx])
+            x = mirrored(images[idx], rng) if cfg.mirror else images[idx]
+            return F.cross_entropy(net(x, goal[idx], cand[idx]), labels[idx])
         return loss_fn
 
-    identity = _config_with_lm(cfg, lm)
+    identity = _identity(cfg, lm, model)
     return train_resumable("subgoal_classifier", identity, CODE_VERSION, model, make_loss, cfg.steps, cfg.lr,
                            cfg.weight_decay, cfg.seed, minutes, cache, warm_start=released_run(weights_name(cfg.env), identity))
 
 
 @torch.no_grad()
-def choose(model: SubgoalClassifier, text: TextFeatures, obs: np.ndarray, goal: str,
+def choose(model: nn.Module, text: TextFeatures, obs: np.ndarray, goal: str,
            candidates: list[str]) -> tuple[int, np.ndarray]:
     """w* = argmax_j f_phi(x, {w_j}, g)_j for one observation; returns (index, softmax scores)."""
     model.eval()
@@ -245,7 +328,7 @@ def choose(model: SubgoalClassifier, text: TextFeatures, obs: np.ndarray, goal: 
 
 
 @torch.no_grad()
-def predict(model: SubgoalClassifier, text: TextFeatures, data: OracleDataset) -> np.ndarray:
+def predict(model: nn.Module, text: TextFeatures, data: OracleDataset) -> np.ndarray:
     """f_phi's choice (a candidate index) for each of a dataset's (x_{i,1}, g, candidates) rows."""
     model.eval()
     images, goal, cand, _ = classify_tensors(data, text)
@@ -253,9 +336,27 @@ def predict(model: SubgoalClassifier, text: TextFeatures, data: OracleDataset) -
                       for i in range(0, len(images), 256)]).numpy()
 
 
-def accuracy(model: SubgoalClassifier, text: TextFeatures, data: OracleDataset) -> float:
+def accuracy(model: nn.Module, text: TextFeatures, data: OracleDataset) -> float:
     """Subgoal-prediction accuracy on a dataset's (x_{i,1}, g, candidates, label) rows."""
     return float(np.mean(predict(model, text, data) == data.labels))
+
+
+def goal_pattern(goal: str, subgoal: str) -> tuple:
+    """The subgoal with each word replaced by where it first occurs in the goal, e.g. object-arrange's
+    "place <the goal's 2nd object> in blue box": all a rule that never sees the image can go by."""
+    first: dict[str, int] = {}
+    for i, w in enumerate(words(goal)):
+        first.setdefault(w, i)
+    return tuple(first.get(w, w) for w in words(subgoal))
+
+
+def goal_order_accuracy(train: OracleDataset, test: OracleDataset) -> float:
+    """Accuracy of an image-blind rule: on each test row choose the candidate whose `goal_pattern` was
+    the right answer most often in `train`. An f_phi at this level has learned nothing from the image."""
+    counts = Counter(goal_pattern(g, w) for g, w in zip(train.goals, train.subgoals))
+    chosen = [max(range(len(cands)), key=lambda j: counts[goal_pattern(goal, cands[j])])
+              for goal, cands in zip(test.goals, test.candidates)]
+    return float(np.mean(np.array(chosen) == test.labels))
 
 
 def coverage(proposer: SubgoalProposer, data: OracleDataset, M: int, rng: np.random.Generator) -> float:
@@ -263,7 +364,7 @@ def coverage(proposer: SubgoalProposer, data: OracleDataset, M: int, rng: np.ran
     return float(np.mean([w in proposer.propose(g, M, rng) for g, w in zip(data.goals, data.subgoals)]))
 
 
-def evaluate_selection(model: SubgoalClassifier, text: TextFeatures, proposer: LMProposer, data: OracleDataset,
+def evaluate_selection(model: nn.Module, text: TextFeatures, proposer: LMProposer, data: OracleDataset,
                        M: int, seed: int = 0, max_failures: int = 4) -> dict:
     """f_phi on held-out rows, two ways: with the dataset's candidates (accuracy) and with the LM's own
     proposals, as HiP runs (accuracy_lm; a row whose correct subgoal was not proposed counts as
@@ -290,14 +391,13 @@ def retrain_command(env: str) -> str:
     return f"python -m hip_lite train subgoal-classifier --env {env} --scale full --release"
 
 
-def _config_with_lm(cfg: ClassifierConfig, lm: LanguageModel) -> dict:
-    """f_phi's identity includes the exact LM whose features it reads (its weights' fingerprint)."""
-    return {**asdict(cfg), "text_encoder": asdict(lm.cfg), "text_encoder_weights": fingerprint(lm),
+def _identity(cfg: ClassifierConfig, lm: LanguageModel, model: nn.Module) -> dict:
+    """f_phi's identity includes the exact LM whose features it reads (its weights' fingerprint), and
+    for the decoder the frame encoder it reads."""
+    own = {k: v for k, v in asdict(cfg).items() if k not in _LATER_FIELDS or v != _LATER_FIELDS[k]}
+    reads = {"frame_encoder": fingerprint(model.frames)} if isinstance(model, CandidateDecoder) else {}
+    return {**own, **reads, "text_encoder": asdict(lm.cfg), "text_encoder_weights": fingerprint(lm),
             "text_features": "goal: mean-pooled + <sep> summary; candidates: per-word states read after the goal", "vocab": lm.vocab.itos}
-
-
-def _released_config(env: str, lm: LanguageModel) -> dict:
-    return _config_with_lm(classifier_config(env, "full"), lm)
 
 
 def release(result: TrainResult, lm: LanguageModel) -> None:
@@ -305,16 +405,17 @@ def release(result: TrainResult, lm: LanguageModel) -> None:
     from hip_lite.weights import save_weights
 
     env = result.model.cfg.env
-    save_weights(weights_name(env), result.model.state_dict(), _released_config(env, lm),
+    save_weights(weights_name(env), result.model.state_dict(), _identity(result.model.cfg, lm, result.model),
                  retrain_command=retrain_command(env), training_curve=result.log.curve(),
                  training_seconds=round(result.log.seconds[-1], 1))
 
 
-def load_released(env: str, lm: LanguageModel) -> SubgoalClassifier:
+def load_released(env: str, lm: LanguageModel) -> nn.Module:
     """The released full-scale f_phi for `env`, which reads the released LM's text features."""
     from hip_lite.weights import load_weights
 
     text = TextFeatures(lm)
-    model = SubgoalClassifier(classifier_config(env, "full"), text.goal_dim, text.candidate_dim)
-    model.load_state_dict(load_weights(weights_name(env), _released_config(env, lm), retrain_command(env)))
+    cfg = classifier_config(env, "full")
+    model = make_classifier(cfg, text.goal_dim, text.candidate_dim)
+    model.load_state_dict(load_weights(weights_name(env), _identity(cfg, lm, model), retrain_command(env)))
     return model.eval()

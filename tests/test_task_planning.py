@@ -115,12 +115,12 @@ def test_text_encoder_features(small_lm):
     assert summary.shape == mean_only.shape and not torch.allclose(summary[0], summary[1])
 
 
-@pytest.mark.parametrize("kind", ["resnet", "vit"])
-def test_classifier_shapes_masking_and_order_equivariance(kind):
+@pytest.mark.parametrize("kind,readout", [("resnet", "mlp"), ("vit", "mlp"), ("resnet", "decoder")])
+def test_classifier_shapes_masking_and_order_equivariance(kind, readout):
     torch.manual_seed(0)
     encoder = replace(tp.ClassifierConfig().encoder, width=8, kind=kind)
-    cfg = replace(tp.classifier_config("paint-block", "ci"), encoder=encoder)
-    model = tp.SubgoalClassifier(cfg, goal_dim=16, candidate_dim=24).eval()
+    cfg = replace(tp.classifier_config("paint-block", "ci"), encoder=encoder, readout=readout)
+    model = tp.make_classifier(cfg, goal_dim=16, candidate_dim=24).eval()
     images = torch.randint(0, 255, (3, 48, 64, 3), dtype=torch.uint8)
     goal, cands = torch.randn(3, 16), torch.randn(3, 6, 24)
     logits = model(images, goal, cands)
@@ -128,7 +128,8 @@ def test_classifier_shapes_masking_and_order_equivariance(kind):
     mask = torch.ones(3, 6, dtype=torch.bool)
     mask[:, 4:] = False
     masked = model(images, goal, cands, mask)
-    assert torch.isinf(masked[:, 4:]).all() and torch.allclose(masked[:, :4], logits[:, :4])
+    # a masked candidate is absent: the others score as if only they had been proposed
+    assert torch.isinf(masked[:, 4:]).all() and torch.allclose(masked[:, :4], model(images, goal, cands[:, :4]), atol=1e-5)
     perm = torch.tensor([5, 3, 1, 0, 2, 4])
     assert torch.allclose(model(images, goal, cands[:, perm]), logits[:, perm], atol=1e-5)
 
@@ -157,3 +158,55 @@ def test_candidates_read_in_context_of_the_goal(small_lm):
     batched = small_lm.encode_in_context(goal, [w, "place green block left of blue block"])
     assert alone.shape == (1, 12 * small_lm.cfg.dim) and torch.allclose(alone[0], batched[0], atol=1e-5)
     assert not torch.allclose(alone, small_lm.encode_in_context(swapped, [w]))   # the role changed
+
+
+def test_unknown_readout_is_named():
+    with pytest.raises(ValueError, match="decoder"):
+        tp.make_classifier(replace(tp.ClassifierConfig(), readout="lstm"), 16, 24)
+
+
+def test_later_config_fields_leave_older_identities_alone(small_lm):
+    cfg = tp.classifier_config("paint-block", "full")
+    plain = tp._identity(cfg, small_lm, tp.make_classifier(cfg, 4, 4))
+    assert "readout" not in plain and "mirror" not in plain      # the released paint-block f_phi still loads
+    cfg = tp.classifier_config("object-arrange", "full")
+    oa = tp._identity(cfg, small_lm, tp.make_classifier(cfg, 4, 4))
+    assert oa["readout"] == "decoder" and oa["mirror"] is True and "frame_encoder" in oa
+
+
+def test_decoder_keeps_its_pretrained_frame_encoder_frozen():
+    model = tp.make_classifier(replace(tp.classifier_config("paint-block", "ci"), readout="decoder"), 16, 24)
+    before = {k: v.clone() for k, v in model.frames.state_dict().items()}
+    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-2)
+    images = torch.randint(0, 255, (4, 48, 64, 3), dtype=torch.uint8)
+    model(images, torch.randn(4, 16), torch.randn(4, 3, 24)).logsumexp(-1).mean().backward()
+    opt.step()
+    assert all(torch.equal(before[k], v) for k, v in model.frames.state_dict().items())
+    assert model.query.weight.grad is not None
+
+
+def test_mirrored_images_are_flips_of_the_originals():
+    images = torch.randint(0, 255, (64, 6, 8, 3), dtype=torch.uint8)
+    out = tp.mirrored(images, np.random.default_rng(0))
+    flips = [lambda x: x, lambda x: x.flip(1), lambda x: x.flip(0), lambda x: x.flip(0).flip(1)]
+    used = [next(k for k, f in enumerate(flips) if torch.equal(f(a), b)) for a, b in zip(images, out)]
+    assert set(used) == {0, 1, 2, 3}      # all four mirror images occur, nothing else does
+
+
+def test_goal_order_rule_reads_only_positions_in_the_goal():
+    from hip_lite.datasets import OracleDataset
+
+    goal = "place red mug, toy car, green cylinder, and teddy bear in brown box"
+    assert tp.goal_pattern(goal, "place toy car in blue box") == (0, 3, 4, 10, "blue", 12)
+    other = "place teddy bear, red mug, toy car, and green cylinder in brown box"
+
+    def rows(goals, subgoals, candidates, labels):
+        n = len(goals)
+        return OracleDataset(None, np.zeros((n, 1, 2, 2, 3), np.uint8), np.zeros((n, 1, 7), np.float32), subgoals,
+                             goals, np.arange(n), candidates, np.array(labels), 0.0)
+
+    # trained where the answer is always the goal's second object in the brown box
+    train = rows([goal, other], ["place toy car in brown box", "place red mug in brown box"], [[], []], [0, 0])
+    cands = ["place toy car in brown box", "place red mug in brown box", "place toy car in blue box"]
+    test = rows([goal, other], ["place toy car in brown box", "place red mug in brown box"], [cands, cands], [0, 1])
+    assert tp.goal_order_accuracy(train, test) == 1.0

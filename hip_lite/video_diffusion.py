@@ -6,7 +6,9 @@ eps_phi(z_k, l_enc(w), v_enc(x_1), k) is a small 2-D UNet over the packed tri-pl
   extra input channels (PVDM's way of conditioning on frames);
 - the subgoal text: cross-attention from the UNet's low-resolution feature maps to the frozen LM's
   per-word states (as LDM does), because pooled text features lose which colour is which;
-- the noise level: a sinusoidal embedding added inside every residual block.
+- the noise level: a sinusoidal embedding added inside every residual block;
+- grounding maps (grounding.py): where in the first frame the text's pick and place are, as extra
+  input channels, from a head trained with its own cross-entropy beside the diffusion loss.
 During training the text is replaced by a learned null token with probability `p_uncond`, so one
 network gives both eps(z_k, w, k) and eps(z_k, k) for classifier-free guidance.
 
@@ -25,6 +27,7 @@ from torch.nn import functional as F
 
 from hip_lite import diffusion
 from hip_lite.cache import ArtifactCache
+from hip_lite.grounding import GroundingHead, dataset_cells, grounding_loss, pretrain
 from hip_lite.language import LanguageModel
 from hip_lite.scales import get_scale
 from hip_lite.training import TrainLog, TrainResult, train_resumable
@@ -33,6 +36,7 @@ from hip_lite.weights import WeightsError, fingerprint, load_weights, save_weigh
 
 CODE_VERSION = "video-diffusion-1"
 TEXT_TOKENS = 12
+HEAD_PRETRAIN_STEPS = 800      # the grounding head fitted alone before a grown model's joint training
 
 
 @dataclass(frozen=True)
@@ -43,13 +47,21 @@ class DiffusionConfig:
                                # parameters, ~0.9 s per step of 32 on one core (64: 3.1M, 1.5 s)
     heads: int = 4
     p_uncond: float = 0.1      # probability of the null text token in training
-    steps: int = 12000         # a budget, not the model's identity: raise it and rerun to train on
-                               # (a fresh machine continues from the released weights)
+    steps: int = 16000         # a budget, not the model's identity: raise it and rerun to train on
+                               # (a fresh machine continues from the released weights); the paint-block
+                               # release: 12,000 steps without grounding, then grounded (`grow`)
     batch_size: int = 32
     lr: float = 3e-4
     ema: float = 0.999
     snapshot_every: int = 1000  # EMA snapshots kept for the plan-accuracy-vs-training-time curve
     seed: int = 0
+    grounding_heads: int = 4   # grounding maps as input channels (0: none, as the first releases had)
+    grounding_weight: float = 1.0  # of the grounding cross-entropy, beside the diffusion loss
+
+
+# fields added after the first releases: left out of the identity at these values, so that those
+# releases and checkpoints keep their identity (and a grounded model can start from them)
+_LATER_FIELDS = {"grounding_heads": 0, "grounding_weight": 1.0}
 
 
 def diffusion_config(env: str, scale: str) -> DiffusionConfig:
@@ -118,7 +130,8 @@ class NoiseModel(nn.Module):
         c2 = 2 * c
         self.time = nn.Sequential(nn.Linear(c, e), nn.SiLU(), nn.Linear(e, e))
         self.null_text = nn.Parameter(torch.randn(1, 1, text_dim) * 0.02)
-        self.inp = nn.Conv2d(2 * latent_channels, c, 3, padding=1)
+        self.grounding = GroundingHead(latent_channels, text_dim, cfg.grounding_heads) if cfg.grounding_heads else None
+        self.inp = nn.Conv2d(2 * latent_channels + cfg.grounding_heads, c, 3, padding=1)
         self.down1 = _ResBlock(c, c, e)
         self.down2 = _ResBlock(c, c2, e)
         self.attn2 = _AttentionBlock(c2, text_dim, cfg.heads)
@@ -146,7 +159,10 @@ class NoiseModel(nn.Module):
     def forward(self, z_k, k, first, text, text_mask):
         """v-prediction for noisy latents z_k (B,C,40,16) at steps k given the first-frame latent and text."""
         emb = self.time(timestep_embedding(k, self.width))
-        h1 = self.down1(self.inp(torch.cat([z_k, first], dim=1)), emb)             # 40 x 16
+        inputs = [z_k, first]
+        if self.grounding is not None:
+            inputs.append(self.grounding.channels(first, text, text_mask))
+        h1 = self.down1(self.inp(torch.cat(inputs, dim=1)), emb)                 # 40 x 16
         h2 = self.attn2(self.down2(F.avg_pool2d(h1, 2), emb), text, text_mask)      # 20 x 8
         h3 = self.attn3(self.down3(F.avg_pool2d(h2, 2), emb), text, text_mask)      # 10 x 4
         h = self.mid(h3, emb)
@@ -190,8 +206,16 @@ class VideoDiffusion(nn.Module):
     def unstandardise(self, z: torch.Tensor) -> torch.Tensor:
         return z * self.latent_std + self.latent_mean
 
-    def loss(self, z0, first, text, text_mask, rng: np.random.Generator) -> torch.Tensor:
-        """min-SNR-weighted v-prediction loss on standardised latents; text dropped with p_uncond."""
+    def loss(self, z0, first, text, text_mask, rng: np.random.Generator, cells=None) -> torch.Tensor:
+        """min-SNR-weighted v-prediction loss on standardised latents, text dropped with p_uncond; plus
+        the weighted grounding cross-entropy when the demonstrations' pick / place `cells` are given."""
+        grounding = 0.0
+        if cells is not None and self.net.grounding is not None:
+            grounding = self.cfg.grounding_weight * grounding_loss(self.net.grounding, first, text, text_mask, cells)
+        return self.diffusion_loss(z0, first, text, text_mask, rng) + grounding
+
+    def diffusion_loss(self, z0, first, text, text_mask, rng: np.random.Generator) -> torch.Tensor:
+        """The denoising part alone: what `denoising_loss` reports."""
         B = len(z0)
         k = torch.from_numpy(rng.integers(0, diffusion.K, B))
         noise = torch.from_numpy(rng.standard_normal(z0.shape).astype(np.float32))
@@ -239,7 +263,8 @@ class SubgoalTokens:
 
 def _identity(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: LanguageModel) -> dict:
     """The config (less the step budget) plus exactly which autoencoder and text encoder it trains on."""
-    config = {k: v for k, v in asdict(cfg).items() if k != "steps"}
+    later = cfg.grounding_heads == _LATER_FIELDS["grounding_heads"]      # ungrounded: as first released
+    config = {k: v for k, v in asdict(cfg).items() if k != "steps" and not (later and k in _LATER_FIELDS)}
     return {**config, "autoencoder": fingerprint(autoencoder), "text_encoder": fingerprint(lm)}
 
 
@@ -247,20 +272,31 @@ def train_diffusion(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: 
                     minutes: float | None = None, workers: int = 1, cache: ArtifactCache | None = None) -> TrainResult:
     """Train (or resume / load) eps_phi on the latents of D_video."""
     model = untrained(cfg, autoencoder, lm)
+    cache = cache or ArtifactCache()
+    loaded = {}
+
+    def training_data() -> dict:
+        """D_video's standardised latents and word states, and the grounding labels (loaded once)."""
+        if not loaded:
+            data = encode_video_dataset(autoencoder, cfg.env, cfg.train_tasks, cfg.seed, workers, cache)
+            standardise = lambda z: (z - data["mean"]) / data["std"]
+            tokens, mask = SubgoalTokens(lm)(data["subgoals"])
+            cells = dataset_cells(cfg.env, cfg.train_tasks, cfg.seed, cache=cache) if cfg.grounding_heads else None
+            loaded.update(mean=data["mean"], std=data["std"], z=standardise(data["z"]),
+                          first=standardise(data["first"]), tokens=tokens, mask=mask, cells=cells)
+        return loaded
 
     def make_loss(net):
-        data = encode_video_dataset(autoencoder, cfg.env, cfg.train_tasks, cfg.seed, workers, cache)
-        net.latent_mean.copy_(data["mean"])
-        net.latent_std.copy_(data["std"])
-        z, first = net.standardise(data["z"]), net.standardise(data["first"])
-        tokens, mask = SubgoalTokens(lm)(data["subgoals"])
+        d = training_data()
+        net.latent_mean.copy_(d["mean"])
+        net.latent_std.copy_(d["std"])
+        z, first, tokens, mask, cells = d["z"], d["first"], d["tokens"], d["mask"], d["cells"]
 
         def loss_fn(net, rng):
             idx = torch.from_numpy(rng.integers(0, len(z), cfg.batch_size))
-            return net.loss(z[idx], first[idx], tokens[idx], mask[idx], rng)
+            return net.loss(z[idx], first[idx], tokens[idx], mask[idx], rng, None if cells is None else cells[idx])
         return loss_fn
 
-    cache = cache or ArtifactCache()
     identity = _identity(cfg, autoencoder, lm)
 
     def after_step(net: VideoDiffusion) -> None:
@@ -270,17 +306,60 @@ def train_diffusion(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: 
                        {k: v for k, v in net.state_dict().items() if not k.startswith("net.")})
 
     def from_release() -> tuple[dict, TrainLog] | None:
-        """Continue from the released weights when they are this very model (same identity)."""
+        """Continue from the released weights when they are this very model (same identity); else a
+        grounded model grows out of the same model without grounding (`_grown_from_ungrounded`)."""
         try:
             state = load_weights(weights_name(cfg.env), identity)
         except WeightsError:
-            return None
+            return _grown_from_ungrounded(cfg, autoencoder, lm, model, cache, training_data)
         # only the EMA ships: the raw network restarts from it, which costs little this late in training
         cache.save("video_diffusion.snapshot", {**identity, "step": int(state["ema_updates"])}, CODE_VERSION, state)
         return {**state, **_net_from_ema(state)}, TrainLog.from_curve(weights_info(weights_name(cfg.env))["training_curve"])
 
     return train_resumable("video_diffusion", identity, CODE_VERSION, model, make_loss, cfg.steps, cfg.lr, 0.0,
                            cfg.seed, minutes, cache, after_step=after_step, extendable=True, warm_start=from_release)
+
+
+def _ungrounded_state(cfg: DiffusionConfig, autoencoder, lm, cache: ArtifactCache) -> tuple[dict, TrainLog] | None:
+    """The EMA state and log of this model without grounding: a run in the cache, else released weights."""
+    parent = _identity(replace(cfg, grounding_heads=0), autoencoder, lm)
+    for name in ("video_diffusion", "video_diffusion.checkpoint"):    # a finished run, or one in progress
+        if (run := cache.load(name, parent, CODE_VERSION)) is not None:
+            return {k: v for k, v in run["model"].items() if not k.startswith("net.")}, run["log"]
+    try:
+        state = load_weights(weights_name(cfg.env), parent)
+    except WeightsError:
+        return None
+    return state, TrainLog.from_curve(weights_info(weights_name(cfg.env))["training_curve"])
+
+
+def _grown_from_ungrounded(cfg, autoencoder, lm, model: VideoDiffusion, cache, training_data) -> tuple[dict, TrainLog] | None:
+    """A grounded model's start from a trained ungrounded one (`grow`), its grounding head first fitted
+    alone to the labels (`grounding.pretrain`, ~1 min: after 1,000 joint steps from an unfitted head it
+    found the pick cell, or a neighbour, in 0.66 of unseen paint-block clips, from a fitted one in 0.89),
+    with the ungrounded run's log. This is how the released grounded models were made: an ungrounded
+    run, then grounded steps. Only where that run has used less than the step budget."""
+    found = _ungrounded_state(cfg, autoencoder, lm, cache) if cfg.grounding_heads else None
+    if found is None or found[1].steps_done >= cfg.steps:   # no budget left for grounded steps: start afresh
+        return None
+    model.load_state_dict(grow(found[0], model))
+    d = training_data()
+    pretrain(model.net.grounding, d["first"], d["tokens"], d["mask"], d["cells"], HEAD_PRETRAIN_STEPS, seed=cfg.seed)
+    model.ema.grounding.load_state_dict(model.net.grounding.state_dict())
+    return model.state_dict(), found[1]
+
+
+def grow(ungrounded_ema: dict, model: VideoDiffusion) -> dict:
+    """A state for the grounded `model` from an ungrounded model's EMA state: every shared weight copied,
+    the grounding head as `model` initialised it, the input convolution's new channels at zero. The grown
+    model so predicts exactly what the ungrounded one did and learns to use the maps from there."""
+    state = dict(model.state_dict())
+    for key, value in ungrounded_ema.items():
+        if key == "ema.inp.weight":
+            extra = state[key].shape[1] - value.shape[1]
+            value = torch.cat([value, torch.zeros(value.shape[0], extra, *value.shape[2:])], 1)
+        state[key] = value
+    return {**state, **_net_from_ema(state)}
 
 
 def untrained(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: LanguageModel) -> VideoDiffusion:
@@ -299,20 +378,24 @@ def denoising_loss(model: VideoDiffusion, autoencoder: TriplaneAutoencoder, lm: 
     z, first = [((data[key] - data["mean"]) / data["std"])[:limit] for key in ("z", "first")]
     tokens, mask = SubgoalTokens(lm)(data["subgoals"][:limit])
     rng = np.random.default_rng([seed, 99])
-    return float(np.mean([model.loss(z, first, tokens, mask, rng).item() for _ in range(draws)]))
+    return float(np.mean([model.diffusion_loss(z, first, tokens, mask, rng).item() for _ in range(draws)]))
 
 
 def snapshots(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: LanguageModel,
               cache: ArtifactCache | None = None) -> dict[int, VideoDiffusion]:
-    """The EMA snapshots saved so far during training, by step (for the accuracy-vs-time curve)."""
+    """The EMA snapshots saved so far during training, by step (for the accuracy-vs-time curve); for a
+    grounded model, those of the ungrounded run it grew from come first (`grow`)."""
     cache = cache or ArtifactCache()
-    identity, found = _identity(cfg, autoencoder, lm), {}
-    for step in range(cfg.snapshot_every, cfg.steps + 1, cfg.snapshot_every):
-        # a run warm-started from released weights has no snapshots before its starting step
-        if (state := cache.load("video_diffusion.snapshot", {**identity, "step": step}, CODE_VERSION)) is not None:
-            model = VideoDiffusion(cfg, autoencoder.cfg.latent_channels, lm.cfg.dim)
-            model.load_state_dict({**state, **_net_from_ema(state)})
-            found[step] = model.eval()
+    history = [replace(cfg, grounding_heads=0), cfg] if cfg.grounding_heads else [cfg]
+    found = {}
+    for config in history:
+        identity = _identity(config, autoencoder, lm)
+        for step in range(config.snapshot_every, config.steps + 1, config.snapshot_every):
+            # a run warm-started from released weights has no snapshots before its starting step
+            if (state := cache.load("video_diffusion.snapshot", {**identity, "step": step}, CODE_VERSION)) is not None:
+                model = VideoDiffusion(config, autoencoder.cfg.latent_channels, lm.cfg.dim)
+                model.load_state_dict({**state, **_net_from_ema(state)})
+                found[step] = model.eval()
     return found
 
 

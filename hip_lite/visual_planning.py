@@ -15,9 +15,11 @@ import numpy as np
 import torch
 
 from hip_lite import diffusion
+from hip_lite.datasets import load_dataset
 from hip_lite.envs import get_domain
+from hip_lite.grounding import COLS, ROWS, cell_accuracy, dataset_cells, suction_tips
 from hip_lite.oracle import oracle_states
-from hip_lite.robot import N_JOINTS, actions_from_states
+from hip_lite.robot import actions_from_states
 from hip_lite.scales import FRAMES_PER_SUBGOAL
 from hip_lite.trajectory_classifier import TrajectoryClassifier
 from hip_lite.video_autoencoder import TriplaneAutoencoder, tiled_first_frames
@@ -48,12 +50,22 @@ class VideoPlanner:
         """Standardised latents z_0 (B, C, 40, 16) for first frames (B,H,W,3) and subgoal texts."""
         omega = self.omega if omega is None else omega
         omega_prime = self.omega_prime if omega_prime is None else omega_prime
-        first = self.model.standardise(self.autoencoder.encode_numpy(
-            tiled_first_frames(observations[:, None])))
-        text, mask = self.tokens(list(subgoals))
+        first, text, mask = self.conditioning(observations, subgoals)
         log_prob = None if self.classifier is None else self.classifier.log_prob
         return diffusion.ddim_sample(self.model.denoiser(first, text, mask), tuple(first.shape), steps or self.steps,
                                      omega, log_prob, omega_prime, torch.Generator().manual_seed(seed))
+
+    @torch.no_grad()
+    def grounding_maps(self, observations: np.ndarray, subgoals: list[str]) -> torch.Tensor:
+        """(B, heads, 12, 16) where the video model's grounding head looks for each subgoal's pick
+        (head 0) and place (head 1) in the observation (grounding.py); softmax over the cells."""
+        first, text, mask = self.conditioning(observations, subgoals)
+        return self.model.ema.grounding.logits(first, text, mask).softmax(-1).view(len(first), -1, ROWS, COLS)
+
+    def conditioning(self, observations: np.ndarray, subgoals: list[str]):
+        """What the noise model is conditioned on: the standardised first-frame canvas, word states, mask."""
+        first = self.model.standardise(self.autoencoder.encode_numpy(tiled_first_frames(observations[:, None])))
+        return (first, *self.tokens(list(subgoals)))
 
     def plan(self, observations: np.ndarray, subgoals: list[str], seed: int = 0, **kwargs) -> np.ndarray:
         """uint8 video plans (B,T,H,W,3); frame 0 is the real observation the plan starts from."""
@@ -141,10 +153,18 @@ def follow_plans(env_name: str, cases: list[SubgoalCase], plans: np.ndarray, inv
 def suction_points(env, states: np.ndarray) -> np.ndarray | None:
     """Table-plane tip positions (m) where the suction first switches on (the pick) and where it is last
     on (the place), for a trajectory of robot states; None if the suction never switches on."""
-    on = np.flatnonzero(states[:, N_JOINTS] > 0.5)
-    if len(on) == 0:
-        return None
-    return np.stack([env.robot.fk_tip(states[i, :N_JOINTS])[:2] for i in (on[0], on[-1])])
+    tips = suction_tips(env, states)
+    return None if tips is None else tips[:, :2]
+
+
+def grounding_accuracy(planner: VideoPlanner, env_name: str, n_tasks: int, seed: int = 0,
+                       split: str = "unseen") -> dict:
+    """How often the video model's grounding head finds the demonstration's pick and place cell (or a
+    neighbour: `near`) in the first frames of `n_tasks` tasks' oracle clips (grounding.cell_accuracy)."""
+    data = load_dataset(env_name, n_tasks, seed, split=split)
+    first, text, mask = planner.conditioning(data.frames[:, 0], data.subgoals)
+    cells = dataset_cells(env_name, n_tasks, seed, split)
+    return {**cell_accuracy(planner.model.ema.grounding, first, text, mask, cells), "clips": len(data)}
 
 
 def grasp_errors(env_name: str, cases: list[SubgoalCase], plans: np.ndarray, inverse_dynamics,

@@ -185,3 +185,25 @@ def plan_scrubber(plans: np.ndarray, truths: np.ndarray, subgoals: list[str]):
 
     return widgets.interactive(show, case=widgets.IntSlider(0, 0, len(plans) - 1),
                                t=widgets.IntSlider(0, 0, plans.shape[1] - 1))
+
+
+def grounding_overlays(observations: np.ndarray, maps: np.ndarray, subgoals: list[str], ncols: int = 4):
+    """Each observation with where the grounding head looks: its pick map (black, x at the peak) and
+    its place map (white, o at the peak) as contours at half their peak; `maps` (B, >=2, 12, 16) are
+    softmaxes over the 4 x 4-pixel latent cells. Contours, not tints: the scene uses most colours."""
+    import matplotlib.pyplot as plt
+
+    rows = -(-len(observations) // ncols)
+    fig, axes = plt.subplots(rows, ncols, figsize=(3.2 * ncols, 2.7 * rows), squeeze=False)
+    for ax in axes.flat:
+        ax.axis("off")
+    for ax, frame, m, subgoal in zip(axes.flat, observations, maps, subgoals):
+        ax.imshow(frame)
+        centres = np.arange(m.shape[-1]) * 4 + 1.5, np.arange(m.shape[-2]) * 4 + 1.5   # cell centres in pixels
+        for cell_map, colour, marker in ((m[0], "black", "x"), (m[1], "white", "o")):
+            ax.contour(*centres, cell_map / cell_map.max(), levels=[0.5], colors=colour, linewidths=1.2)
+            row, col = np.unravel_index(cell_map.argmax(), cell_map.shape)
+            ax.plot(centres[0][col], centres[1][row], marker, color=colour, ms=7, mew=2, mfc="none")
+        ax.set_title(subgoal, fontsize=8)
+    fig.tight_layout()
+    return fig

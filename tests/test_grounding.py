@@ -1,0 +1,123 @@
+"""The grounding head of the video model: its labels, its maps, that it can learn, and the grown model."""
+import numpy as np
+import torch
+
+from hip_lite import grounding, video_diffusion
+from hip_lite.envs import get_domain
+from hip_lite.oracle import oracle_states
+from hip_lite.scales import FRAMES_PER_SUBGOAL
+from dataclasses import replace
+
+from hip_lite.cache import ArtifactCache
+from hip_lite.training import TrainLog
+from hip_lite.video_diffusion import CODE_VERSION, DiffusionConfig, VideoDiffusion, _grown_from_ungrounded, _identity, grow
+
+
+def _chebyshev(a: int, b: int) -> int:
+    return max(abs(a // grounding.COLS - b // grounding.COLS), abs(a % grounding.COLS - b % grounding.COLS))
+
+
+def test_the_pick_cell_is_where_a_block_of_the_named_colour_is():
+    domain = get_domain("paint-block")
+    with domain.make_env() as env:
+        env.reset(domain.sample_tasks("seen", 1, 0)[0])
+        subgoal = env.next_subgoal()
+        named = env.blocks_of(domain.parse_subgoal(subgoal)[0])
+        named_cells = [grounding.cell_of(env, env.pose(b)) for b in named]
+        other_cells = [grounding.cell_of(env, env.pose(b)) for b in env.graspable_bodies() if b not in named]
+        states = oracle_states(env, subgoal, FRAMES_PER_SUBGOAL)
+    pick, place = grounding.grasp_cells("paint-block", states[None])[0]
+    assert min(_chebyshev(pick, c) for c in named_cells) <= 1
+    assert pick not in other_cells and place >= 0 and place != pick
+
+
+def test_no_suction_means_no_label():
+    still = np.zeros((1, FRAMES_PER_SUBGOAL, 7), dtype=np.float32)
+    assert grounding.grasp_cells("paint-block", still).tolist() == [[-1, -1]]
+
+
+def test_maps_have_the_canvas_layout_and_vanish_for_the_null_text():
+    head = grounding.GroundingHead(latent_channels=4, text_dim=8, heads=3)
+    first, text = torch.randn(2, 4, 40, 16), torch.randn(2, 12, 8)
+    mask = torch.zeros(2, 12, dtype=torch.bool)
+    mask[0, :5], mask[1, :1] = True, True           # a subgoal, then the null text (one token)
+    maps = head.channels(first, text, mask)
+    assert maps.shape == (2, 3, 40, 16)
+    assert torch.allclose(maps[0, :, :12].flatten(1).amax(1), torch.ones(3))    # z^T rows: peak 1
+    assert torch.allclose(maps[0, :, 12], maps[0, :, 27])                     # z^H rows: constant in time
+    assert torch.allclose(maps[0, :, 28:, 0], maps[0, :, 28:, 15])            # z^W columns: constant in time
+    assert maps[1].abs().max() == 0
+
+
+def test_the_head_learns_to_find_the_named_feature():
+    """Scenes with four features at random cells, a text naming one: the head must point at it."""
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+
+    def batch(n):
+        first, text = torch.zeros(n, 4, 40, 16), torch.zeros(n, 12, 4)
+        cells = torch.zeros(n, 2, dtype=torch.long)
+        for i in range(n):
+            where = rng.choice(192, 4, replace=False)
+            for feature, cell in enumerate(where):
+                first[i, feature, cell // 16, cell % 16] = 3.0
+            named = rng.integers(4)
+            text[i, :2, named] = 1.0
+            cells[i] = int(where[named])
+        return first, text, torch.ones(n, 12, dtype=torch.bool), cells
+
+    head = grounding.GroundingHead(latent_channels=4, text_dim=4, heads=2, dim=16, width=32)
+    opt = torch.optim.Adam(head.parameters(), 3e-3)
+    test = batch(200)
+    before = grounding.cell_accuracy(head, *test)["pick_exact"]
+    for _ in range(300):
+        loss = grounding.grounding_loss(head, *batch(32))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    after = grounding.cell_accuracy(head, *test)
+    assert before < 0.1 and after["pick_exact"] > 0.8 and after["place_exact"] > 0.8
+
+
+def test_a_grown_model_predicts_what_the_ungrounded_one_did():
+    plain = VideoDiffusion(DiffusionConfig(width=16, heads=2, grounding_heads=0), latent_channels=4, text_dim=8)
+    for p in plain.ema.parameters():                    # as if trained: nothing at its zero init
+        torch.nn.init.normal_(p, std=0.05)
+    ema = {k: v for k, v in plain.state_dict().items() if not k.startswith("net.")}
+    grounded = VideoDiffusion(DiffusionConfig(width=16, heads=2, grounding_heads=3), latent_channels=4, text_dim=8)
+    grounded.load_state_dict(grow(ema, grounded))
+    z, first, text = torch.randn(2, 4, 40, 16), torch.randn(2, 4, 40, 16), torch.randn(2, 12, 8)
+    mask, k = torch.ones(2, 12, dtype=torch.bool), torch.tensor([5, 700])
+    assert torch.allclose(grounded.ema(z, k, first, text, mask), plain.ema(z, k, first, text, mask), atol=1e-5)
+    assert grounded.ema.grounding.channels(first, text, mask).abs().max() > 0   # it does see maps
+
+
+class _Stub(torch.nn.Module):
+    """Stands in for the autoencoder and LM where only their fingerprint matters."""
+    def __init__(self):
+        super().__init__()
+        self.w = torch.nn.Parameter(torch.zeros(1))
+
+
+def test_ungrounded_identity_is_that_of_the_first_releases():
+    Stub = _Stub
+    plain = _identity(DiffusionConfig(grounding_heads=0), Stub(), Stub())
+    assert "grounding_heads" not in plain and "grounding_weight" not in plain
+    assert _identity(DiffusionConfig(), Stub(), Stub())["grounding_heads"] == 4
+
+
+def test_a_grounded_run_grows_only_where_the_ungrounded_one_left_budget(tmp_path, monkeypatch):
+    monkeypatch.setattr(video_diffusion, "HEAD_PRETRAIN_STEPS", 5)
+    cache, ae, lm = ArtifactCache(tmp_path), _Stub(), _Stub()
+    cfg = DiffusionConfig(width=16, heads=2, steps=100)
+    plain = VideoDiffusion(replace(cfg, grounding_heads=0), latent_channels=4, text_dim=8)
+    log = TrainLog(list(range(100)), [1.0] * 100, [0.0] * 100)
+    cache.save("video_diffusion", _identity(replace(cfg, grounding_heads=0), ae, lm), CODE_VERSION,
+               {"model": plain.state_dict(), "log": log})
+    data = lambda: {"first": torch.randn(8, 4, 40, 16), "tokens": torch.randn(8, 12, 8),
+                    "mask": torch.ones(8, 12, dtype=torch.bool), "cells": torch.randint(0, 192, (8, 2))}
+    model = VideoDiffusion(cfg, latent_channels=4, text_dim=8)
+    assert _grown_from_ungrounded(cfg, ae, lm, model, cache, data) is None      # its budget is used up
+    state, grown_log = _grown_from_ungrounded(replace(cfg, steps=150), ae, lm, model, cache, data)
+    assert grown_log.steps_done == 100 and state["ema.inp.weight"][:, 8:].abs().max() == 0
+    assert torch.equal(state["ema.grounding.keys.0.weight"], state["net.grounding.keys.0.weight"])

@@ -63,7 +63,7 @@ def grasp_cells(env_name: str, states: np.ndarray) -> np.ndarray:
 
 def dataset_cells(env: str, train_tasks: int, seed: int = 0, split: str = "seen",
                   cache: ArtifactCache | None = None) -> torch.Tensor:
-    """The grounding labels of an oracle dataset, cached (forward kinematics of every clip: ~1 min)."""
+    """The grounding labels of an oracle dataset (forward kinematics of every clip), cached."""
     cache = cache or ArtifactCache()
     config = {"env": env, "tasks": train_tasks, "seed": seed, "split": split}
     build = lambda: grasp_cells(env, load_dataset(env, train_tasks, seed, split=split, cache=cache).states)

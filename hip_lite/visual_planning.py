@@ -123,15 +123,22 @@ def unseen_subgoal_cases(env_name: str, n_tasks: int, seed: int = 0, split: str 
     return cases
 
 
+# What executing a plan did, best outcome first: the subgoal achieved; the oracle's object held but the
+# subgoal not achieved (dropped short, or carried to the wrong place); some other object held; nothing held.
+OUTCOMES = ("done", "misplaced", "wrong object", "no grasp")
+
+
 def follow_plans(env_name: str, cases: list[SubgoalCase], plans: np.ndarray, inverse_dynamics,
                  T: int = FRAMES_PER_SUBGOAL) -> np.ndarray:
-    """Whether p_psi's actions from each plan, executed from the case's start state, achieve its subgoal.
+    """What p_psi's actions from each plan, executed from the case's start state, did: one of `OUTCOMES`
+    per plan (plan success is the fraction "done").
 
-    Each task is replayed with the oracle up to the case's subgoal (the simulator is deterministic),
-    the plan's actions are tried from a snapshot, and the snapshot is restored.
+    Each task is replayed with the oracle up to the case's subgoal (the simulator is deterministic), the
+    plan's actions are tried from a snapshot and undone, and the oracle then carries the subgoal out, which
+    also shows which object the subgoal is about.
     """
     domain = get_domain(env_name)
-    done = np.zeros(len(cases), dtype=bool)
+    outcomes = np.empty(len(cases), dtype=object)
     by_task: dict[int, list[int]] = {}
     for i, case in enumerate(cases):
         by_task.setdefault(id(case.task), []).append(i)
@@ -142,12 +149,29 @@ def follow_plans(env_name: str, cases: list[SubgoalCase], plans: np.ndarray, inv
             for i in sorted(indices, key=lambda i: cases[i].step):
                 for _ in range(cases[i].step - step):      # advance with the oracle
                     env.execute(actions_from_states(oracle_states(env, env.next_subgoal(), T)), render=False)
-                step = cases[i].step
                 snap = env.snapshot()
-                env.execute(inverse_dynamics.predict_actions(plans[i]), render=False)
-                done[i] = env.subgoal_done(cases[i].subgoal)
+                held = _first_held(env, inverse_dynamics.predict_actions(plans[i]))
+                done = env.subgoal_done(cases[i].subgoal)
                 env.restore(snap)
-    return done
+                wanted = _first_held(env, actions_from_states(oracle_states(env, env.next_subgoal(), T)))
+                step = cases[i].step + 1
+                outcomes[i] = ("done" if done else "no grasp" if held is None
+                               else "misplaced" if held == wanted else "wrong object")
+    return outcomes
+
+
+def outcome_fractions(outcomes: np.ndarray) -> dict:
+    """{outcome: fraction of plans} over `OUTCOMES`."""
+    return {name: float(np.mean(outcomes == name)) for name in OUTCOMES}
+
+
+def _first_held(env, actions: np.ndarray):
+    """Execute `actions`; the first (body, link) the suction held, or None."""
+    held = None
+    for action in actions:
+        env.step(action, render=False)
+        held = held or env.robot.grasped()
+    return held
 
 
 def suction_points(env, states: np.ndarray) -> np.ndarray | None:
@@ -214,16 +238,17 @@ def final_frame_error(plans: np.ndarray, truths: np.ndarray) -> float:
 
 def evaluate_plans(planner: VideoPlanner, env_name: str, cases: list[SubgoalCase], inverse_dynamics, fvd_encoder,
                    seed: int = 0, **guidance) -> dict:
-    """FVD-proxy and final-frame error against the oracle's trajectories, plan success through p_psi,
-    pick and place errors (`grasp_errors`) and sampling time per plan, for one guidance setting
+    """FVD-proxy and final-frame error against the oracle's trajectories, plan success through p_psi and
+    what the failures did (`follow_plans`' outcomes), pick and place errors (`grasp_errors`) and sampling time per plan, for one guidance setting
     (omega, omega_prime, steps)."""
     from hip_lite.video_metrics import fvd_proxy
 
     plans, seconds = plan_cases(planner, cases, seed=seed, **guidance)
     truths = np.stack([c.oracle_video for c in cases])
     grasp = grasp_errors(env_name, cases, plans, inverse_dynamics, seed)
+    outcomes = outcome_fractions(follow_plans(env_name, cases, plans, inverse_dynamics))
     return {"fvd_proxy": fvd_proxy(fvd_encoder, truths, plans), "final_frame_error": final_frame_error(plans, truths),
-            "plan_success": float(follow_plans(env_name, cases, plans, inverse_dynamics).mean()),
+            "plan_success": outcomes["done"], "outcomes": outcomes,
             "pick_error_cm": grasp["pick_cm"], "place_error_cm": grasp["place_cm"],
             "shuffled_pick_error_cm": grasp["shuffled"]["pick_cm"], "shuffled_place_error_cm": grasp["shuffled"]["place_cm"],
             "suction_used": grasp["suction_used"], "seconds_per_plan": seconds, "cases": len(cases), "plans": plans}

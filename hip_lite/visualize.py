@@ -207,3 +207,25 @@ def grounding_overlays(observations: np.ndarray, maps: np.ndarray, subgoals: lis
         ax.set_title(subgoal, fontsize=8)
     fig.tight_layout()
     return fig
+
+
+OUTCOME_COLOURS = {"done": "tab:green", "misplaced": "tab:orange", "wrong object": "tab:red", "no grasp": "0.6"}
+
+
+def outcome_bars(rows: dict[str, dict], ax=None, title: str | None = None):
+    """One horizontal stacked bar per row: the fraction of plans per outcome (visual_planning.OUTCOMES),
+    e.g. {"omega=4, omega'=1": {"done": 0.04, "misplaced": 0.3, ...}, ...}."""
+    import matplotlib.pyplot as plt
+
+    ax = ax or plt.subplots(figsize=(8, 0.45 * len(rows) + 1.0))[1]
+    names = list(rows)[::-1]                     # the first row on top
+    left = np.zeros(len(names))
+    for outcome, colour in OUTCOME_COLOURS.items():
+        width = np.array([rows[n].get(outcome, 0.0) for n in names])
+        ax.barh(names, width, left=left, color=colour, label=outcome)
+        left += width
+    ax.set(xlim=(0, 1), xlabel="fraction of plans")
+    ax.legend(ncol=4, fontsize=8, loc="lower center", bbox_to_anchor=(0.5, 1.0), frameon=False)
+    if title:
+        ax.set_title(title, fontsize=9, pad=22)
+    return ax

@@ -154,6 +154,21 @@ def test_grasp_errors_of_the_oracles_own_trajectories():
     assert frozen["suction_used"] == 0.0 and np.isnan(frozen["pick_cm"])
 
 
+def test_follow_plans_outcomes():
+    """The oracle's own videos achieve every subgoal; a still video holds nothing; p_psi following the
+    video of another case from this start holds the wrong object or nothing (never succeeds by chance here)."""
+    from hip_lite import inverse_dynamics, visual_planning as vp
+
+    cases = vp.unseen_subgoal_cases("paint-block", 2)
+    model = inverse_dynamics.load_released("paint-block", "resnet")
+    truths = np.stack([c.oracle_video for c in cases])
+    assert vp.outcome_fractions(vp.follow_plans("paint-block", cases, truths, model))["done"] == 1.0
+    still = np.stack([np.repeat(c.observation[None], len(c.oracle_video), 0) for c in cases])
+    assert set(vp.follow_plans("paint-block", cases, still, model)) == {"no grasp"}
+    swapped = vp.follow_plans("paint-block", cases, truths[::-1], model)
+    assert "done" not in set(swapped) and set(swapped) <= set(vp.OUTCOMES)
+
+
 def test_elbo_choice_does_not_depend_on_the_candidates_order():
     """All candidates of a video share the same noise draws, so the winner is a property of the texts."""
     from hip_lite import visual_planning as vp

@@ -1,7 +1,8 @@
 """Visual planning assembled: v_enc + eps_phi + g_psi + the frozen text encoder -> a video plan.
 
 `VideoPlanner.plan(observations, subgoals)` samples tau_x ~ p_phi(tau_x | w, x_1) with guided DDIM
-(diffusion.ddim_sample) and decodes it; `evaluate_plans` measures plans on unseen-task subgoals in
+(diffusion.ddim_sample) and decodes it; `BestOfK` refines by selection (several samples, the one the
+grounding head agrees with); `evaluate_plans` measures plans on unseen-task subgoals in
 the simulator: FVD-proxy and final-frame error against the oracle's trajectory from the same start,
 whether the inverse dynamics, following the plan, actually achieves the subgoal, and where it picks
 and places compared with the oracle.
@@ -17,7 +18,7 @@ import torch
 from hip_lite import diffusion
 from hip_lite.datasets import load_dataset
 from hip_lite.envs import get_domain
-from hip_lite.grounding import COLS, ROWS, cell_accuracy, dataset_cells, suction_tips
+from hip_lite.grounding import COLS, PIXELS_PER_CELL, ROWS, cell_accuracy, dataset_cells, suction_tips
 from hip_lite.oracle import oracle_states
 from hip_lite.robot import actions_from_states
 from hip_lite.scales import FRAMES_PER_SUBGOAL
@@ -73,6 +74,60 @@ class VideoPlanner:
         videos = self.autoencoder.decode_numpy(self.model.unstandardise(z))
         videos[:, 0] = observations
         return videos
+
+
+class BestOfK:
+    """Visual plan refinement by selection: sample `candidates` plans per subgoal, keep the one whose
+    pick and place, as the inverse dynamics reads them, the grounding head finds most likely.
+
+    The paper's appendix E.3 refines the same way (30 samples, the one whose actions are most likely
+    under a latent inverse model, as good as g_psi's gradient); our score asks instead whether the arm
+    goes where the video model's own grounding head says the named block and its target are. The
+    sampler draws the arm only roughly where its maps point (notebook 03), so among several samples one
+    usually lands closer. Same `plan` interface as `VideoPlanner`; costs `candidates` times the sampling.
+    """
+
+    def __init__(self, planner: VideoPlanner, inverse_dynamics, env_name: str, candidates: int = 8):
+        if planner.model.ema.grounding is None:
+            raise ValueError("selection needs a video model with a grounding head")
+        self.planner, self.inverse_dynamics, self.candidates = planner, inverse_dynamics, candidates
+        self.domain = get_domain(env_name)
+
+    def plan(self, observations: np.ndarray, subgoals: list[str], seed: int = 0, **kwargs) -> np.ndarray:
+        B, K = len(observations), self.candidates
+        draws = self.planner.plan(np.repeat(observations, K, 0), [w for w in subgoals for _ in range(K)],
+                                  seed=seed, **kwargs)
+        draws = draws.reshape(B, K, *draws.shape[1:])
+        scores = self.scores(draws, self.planner.grounding_maps(observations, subgoals).numpy())
+        return draws[np.arange(B), scores.argmax(1)]
+
+    def scores(self, draws: np.ndarray, maps: np.ndarray) -> np.ndarray:
+        """(B, K) log-likelihood of each draw's pick and place under the pick and place maps; -inf for a
+        draw that never switches the suction on."""
+        scores = np.full(draws.shape[:2], -np.inf)
+        with self.domain.make_env() as env:
+            env.reset(self.domain.sample_tasks("seen", 1, 0)[0])      # forward kinematics only needs the robot
+            for b, k in np.ndindex(*scores.shape):
+                tips = suction_tips(env, self.inverse_dynamics.predict_states(draws[b, k]))
+                if tips is not None:
+                    pixels = np.array([env.camera.project(tip) for tip in tips])
+                    scores[b, k] = map_log_likelihood(maps[b, :len(pixels)], pixels)
+        return scores
+
+
+def map_log_likelihood(maps: np.ndarray, pixels: np.ndarray) -> float:
+    """Sum over targets of log map[target] at a (column, row) pixel, interpolated bilinearly between cell
+    centres: how well a pick and place position (2, 2) agree with the grounding head's maps (2, 12, 16)."""
+    total = 0.0
+    for cell_map, (col, row) in zip(maps, pixels):
+        x = float(np.clip(col / PIXELS_PER_CELL - 0.5, 0, COLS - 1))      # cell coordinates, centres at integers
+        y = float(np.clip(row / PIXELS_PER_CELL - 0.5, 0, ROWS - 1))
+        x0, y0 = min(int(x), COLS - 2), min(int(y), ROWS - 2)
+        fx, fy = x - x0, y - y0
+        value = ((1 - fy) * ((1 - fx) * cell_map[y0, x0] + fx * cell_map[y0, x0 + 1])
+                 + fy * ((1 - fx) * cell_map[y0 + 1, x0] + fx * cell_map[y0 + 1, x0 + 1]))
+        total += float(np.log(value + 1e-12))
+    return total
 
 
 @torch.no_grad()
@@ -220,7 +275,7 @@ def _median_errors(points: list, targets: list) -> dict:
     return {"pick_cm": float(pick), "place_cm": float(place)}
 
 
-def plan_cases(planner: VideoPlanner, cases: list[SubgoalCase], batch: int = 16, seed: int = 0,
+def plan_cases(planner: VideoPlanner | BestOfK, cases: list[SubgoalCase], batch: int = 16, seed: int = 0,
                **kwargs) -> tuple[np.ndarray, float]:
     """Plans for every case and the sampling time per plan (s)."""
     began, plans = time.perf_counter(), []
@@ -236,11 +291,11 @@ def final_frame_error(plans: np.ndarray, truths: np.ndarray) -> float:
     return float(np.abs(plans[:, -1].astype(np.float32) - truths[:, -1].astype(np.float32)).mean())
 
 
-def evaluate_plans(planner: VideoPlanner, env_name: str, cases: list[SubgoalCase], inverse_dynamics, fvd_encoder,
-                   seed: int = 0, **guidance) -> dict:
+def evaluate_plans(planner: VideoPlanner | BestOfK, env_name: str, cases: list[SubgoalCase], inverse_dynamics,
+                   fvd_encoder, seed: int = 0, **guidance) -> dict:
     """FVD-proxy and final-frame error against the oracle's trajectories, plan success through p_psi and
-    what the failures did (`follow_plans`' outcomes), pick and place errors (`grasp_errors`) and sampling time per plan, for one guidance setting
-    (omega, omega_prime, steps)."""
+    what the failures did (`follow_plans`' outcomes), pick and place errors (`grasp_errors`) and sampling
+    time per plan, for one planner and guidance setting (omega, omega_prime, steps)."""
     from hip_lite.video_metrics import fvd_proxy
 
     plans, seconds = plan_cases(planner, cases, seed=seed, **guidance)

@@ -169,6 +169,35 @@ def test_follow_plans_outcomes():
     assert "done" not in set(swapped) and set(swapped) <= set(vp.OUTCOMES)
 
 
+def test_map_log_likelihood_peaks_at_the_cell_centre():
+    from hip_lite import visual_planning as vp
+
+    maps = np.zeros((2, 12, 16))
+    maps[0, 3, 5] = maps[1, 10, 0] = 1.0
+    centre = lambda row, col: np.array([col * 4 + 2.0, row * 4 + 2.0])      # (column, row) pixel of a cell centre
+    assert vp.map_log_likelihood(maps, np.stack([centre(3, 5), centre(10, 0)])) == pytest.approx(0.0, abs=1e-9)
+    halfway = vp.map_log_likelihood(maps[:1], (centre(3, 5) + centre(3, 6))[None] / 2)
+    assert halfway == pytest.approx(np.log(0.5), abs=1e-6)            # bilinear between two cell centres
+    assert vp.map_log_likelihood(maps[:1], centre(9, 12)[None]) < -20
+
+
+def test_best_of_one_is_the_plain_sampler_and_scores_need_suction():
+    from hip_lite import inverse_dynamics, visual_planning as vp
+
+    planner = vp.VideoPlanner.released("paint-block")
+    idm = inverse_dynamics.load_released("paint-block", "resnet")
+    cases = vp.unseen_subgoal_cases("paint-block", 1)[:2]
+    obs, subgoals = np.stack([c.observation for c in cases]), [c.subgoal for c in cases]
+    plain = planner.plan(obs, subgoals, seed=3, steps=5)
+    assert np.array_equal(vp.BestOfK(planner, idm, "paint-block", 1).plan(obs, subgoals, seed=3, steps=5), plain)
+    maps = planner.grounding_maps(obs, subgoals).numpy()
+    still = np.stack([np.repeat(c.observation[None], len(c.oracle_video), 0) for c in cases])[:, None]
+    truth = np.stack([c.oracle_video for c in cases])[:, None]
+    selector = vp.BestOfK(planner, idm, "paint-block", 2)
+    scores = selector.scores(np.concatenate([still, truth], 1), maps)
+    assert np.isneginf(scores[:, 0]).all() and np.isfinite(scores[:, 1]).all()
+
+
 def test_elbo_choice_does_not_depend_on_the_candidates_order():
     """All candidates of a video share the same noise draws, so the winner is a property of the texts."""
     from hip_lite import visual_planning as vp

@@ -12,6 +12,7 @@ PLANNERS = {
     "hip-oracle-subgoals": lambda env: HiPPlanner(env, "hip-oracle-subgoals", subgoals="oracle"),
     "hip-no-visual-refinement": lambda env: HiPPlanner(env, "hip-no-visual-refinement", omega_prime=0.0),
     "hip-no-refinement": lambda env: HiPPlanner(env, "hip-no-refinement", subgoals="random", omega_prime=0.0),
+    "hip-best-of-8": lambda env: HiPPlanner(env, "hip-best-of-8", plan_candidates=8),
 }
 
 

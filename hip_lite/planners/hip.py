@@ -21,16 +21,18 @@ class HiPPlanner(Planner):
     subgoals="random": one of the LM's candidates at random (no task-plan refinement);
     subgoals="oracle": the simulator's next subgoal (isolates the visual and action levels).
     omega_prime: weight of g_psi's gradient in the sampler (0 turns visual plan refinement off).
+    plan_candidates: above 1, refine by selection as well: that many video plans, the one the grounding
+    head agrees with (visual_planning.BestOfK).
     """
 
     SUBGOAL_SOURCES = ("learned", "random", "oracle")
 
     def __init__(self, env: str, name: str = "hip", subgoals: str = "learned", omega_prime: float = 1.0,
-                 encoder: str = "resnet", seed: int = 0):
+                 encoder: str = "resnet", seed: int = 0, plan_candidates: int = 1):
         from hip_lite import language, task_planning
         from hip_lite.envs import get_domain
         from hip_lite.inverse_dynamics import load_released as load_inverse_dynamics
-        from hip_lite.visual_planning import VideoPlanner
+        from hip_lite.visual_planning import BestOfK, VideoPlanner
 
         if subgoals not in self.SUBGOAL_SOURCES:
             raise ValueError(f"unknown subgoal source {subgoals!r}; valid: {', '.join(self.SUBGOAL_SOURCES)}")
@@ -42,6 +44,8 @@ class HiPPlanner(Planner):
         self.classifier = task_planning.load_released(env, lm) if subgoals == "learned" else None
         self.video = VideoPlanner.released(env, omega_prime=omega_prime)
         self.inverse_dynamics = load_inverse_dynamics(env, encoder)
+        if plan_candidates > 1:
+            self.video = BestOfK(self.video, self.inverse_dynamics, env, plan_candidates)
 
     def reset(self, env, task, goal: str) -> None:
         super().reset(env, task, goal)

@@ -20,3 +20,21 @@ def test_hip_planners_run_one_episode(planner, components):
     assert report["planner"] == planner and 0.0 <= report["success_rate"] <= 1.0
     assert components <= set(report["timing"])
     assert report["results"][0]["subgoals"], "the planner proposed no subgoal"
+
+
+def test_best_of_8_plans_one_subgoal_from_eight_samples():
+    import numpy as np
+    from hip_lite.envs import get_domain
+    from hip_lite.planners import make_planner
+    from hip_lite.timing import Timer
+    from hip_lite.visual_planning import BestOfK
+
+    planner = make_planner("hip-best-of-8", "paint-block")
+    assert isinstance(planner.video, BestOfK) and planner.video.candidates == 8
+    domain = get_domain("paint-block")
+    task = domain.sample_tasks("unseen", 1, 0)[0]
+    with domain.make_env() as env:
+        obs = env.reset(task)
+        planner.reset(env, task, domain.goal_text(task))
+        plan = planner.plan(obs, Timer())
+    assert plan.video.shape[0] == len(plan.actions) + 1 and np.array_equal(plan.video[0], obs)

@@ -157,13 +157,17 @@ def task_browser(domain, split: str = "unseen", n: int = 50, seed: int = 0):
     return widgets.interactive(show, split=["seen", "unseen"], index=widgets.IntSlider(0, 0, n - 1))
 
 
-def plan_strips(plans: np.ndarray, truths: np.ndarray, subgoals: list[str], n: int = 8):
-    """For each case, the generated plan above the oracle's trajectory from the same start (static figure)."""
+def plan_strips(plans: np.ndarray, truths: np.ndarray, subgoals: list[str], n: int = 8,
+                outcomes: list[str] | None = None):
+    """For each case, the generated plan above the oracle's trajectory from the same start (static figure);
+    `outcomes`: what executing each plan did (visual_planning.follow_plans), shown in its title."""
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(2 * len(plans), 1, figsize=(1.3 * n, 1.45 * 2 * len(plans)))
-    for i, (plan, truth, subgoal) in enumerate(zip(plans, truths, subgoals)):
-        frame_strip(plan, n, axes[2 * i], title=f'"{subgoal}": generated plan')
+    outcomes = outcomes if outcomes is not None else [None] * len(plans)
+    for i, (plan, truth, subgoal, outcome) in enumerate(zip(plans, truths, subgoals, outcomes)):
+        executed = f" (executed: {outcome})" if outcome else ""
+        frame_strip(plan, n, axes[2 * i], title=f'"{subgoal}": generated plan{executed}')
         frame_strip(truth, n, axes[2 * i + 1], title="oracle trajectory from the same start")
     fig.tight_layout()
     return fig

@@ -236,6 +236,17 @@ def suction_points(env, states: np.ndarray) -> np.ndarray | None:
     return None if tips is None else tips[:, :2]
 
 
+def pick_heights(env_name: str, videos: np.ndarray, inverse_dynamics) -> np.ndarray:
+    """Per video (N, T, H, W, 3): the suction tip's height above the table (cm) where the suction first
+    switches on, as the inverse dynamics reads the frames; nan where it never does. The cup grips only
+    within `robot.SUCTION_RANGE` of a surface, so a plan whose arm stops short of the block holds nothing."""
+    domain = get_domain(env_name)
+    with domain.make_env() as env:
+        env.reset(domain.sample_tasks("seen", 1, 0)[0])      # forward kinematics only needs the robot
+        tips = [suction_tips(env, inverse_dynamics.predict_states(video)) for video in videos]
+    return np.array([np.nan if t is None else 100 * t[0, 2] for t in tips])
+
+
 def grounding_accuracy(planner: VideoPlanner, env_name: str, n_tasks: int, seed: int = 0,
                        split: str = "unseen") -> dict:
     """How often the video model's grounding head finds the demonstration's pick and place cell (or a

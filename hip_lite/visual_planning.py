@@ -10,6 +10,7 @@ and places compared with the oracle.
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -91,7 +92,7 @@ class BestOfK:
         if planner.model.ema.grounding is None:
             raise ValueError("selection needs a video model with a grounding head")
         self.planner, self.inverse_dynamics, self.candidates = planner, inverse_dynamics, candidates
-        self.domain = get_domain(env_name)
+        self.env_name = env_name
 
     def plan(self, observations: np.ndarray, subgoals: list[str], seed: int = 0, **kwargs) -> np.ndarray:
         B, K = len(observations), self.candidates
@@ -105,8 +106,7 @@ class BestOfK:
         """(B, K) log-likelihood of each draw's pick and place under the pick and place maps; -inf for a
         draw that never switches the suction on."""
         scores = np.full(draws.shape[:2], -np.inf)
-        with self.domain.make_env() as env:
-            env.reset(self.domain.sample_tasks("seen", 1, 0)[0])      # forward kinematics only needs the robot
+        with kinematics(self.env_name) as env:
             for b, k in np.ndindex(*scores.shape):
                 tips = suction_tips(env, self.inverse_dynamics.predict_states(draws[b, k]))
                 if tips is not None:
@@ -229,6 +229,16 @@ def _first_held(env, actions: np.ndarray):
     return held
 
 
+@contextmanager
+def kinematics(env_name: str):
+    """An environment for forward kinematics and the camera (`suction_tips`, `camera.project`): only the
+    robot matters, so any task's scene will do."""
+    domain = get_domain(env_name)
+    with domain.make_env() as env:
+        env.reset(domain.sample_tasks("seen", 1, 0)[0])
+        yield env
+
+
 def suction_points(env, states: np.ndarray) -> np.ndarray | None:
     """Table-plane tip positions (m) where the suction first switches on (the pick) and where it is last
     on (the place), for a trajectory of robot states; None if the suction never switches on."""
@@ -240,9 +250,7 @@ def pick_heights(env_name: str, videos: np.ndarray, inverse_dynamics) -> np.ndar
     """Per video (N, T, H, W, 3): the suction tip's height above the table (cm) where the suction first
     switches on, as the inverse dynamics reads the frames; nan where it never does. The cup grips only
     within `robot.SUCTION_RANGE` of a surface, so a plan whose arm stops short of the block holds nothing."""
-    domain = get_domain(env_name)
-    with domain.make_env() as env:
-        env.reset(domain.sample_tasks("seen", 1, 0)[0])      # forward kinematics only needs the robot
+    with kinematics(env_name) as env:
         tips = [suction_tips(env, inverse_dynamics.predict_states(video)) for video in videos]
     return np.array([np.nan if t is None else 100 * t[0, 2] for t in tips])
 
@@ -266,9 +274,7 @@ def grasp_errors(env_name: str, cases: list[SubgoalCase], plans: np.ndarray, inv
     compared, in cm on the table. `shuffled` scores the oracle trajectory of another case as the plan:
     the error of a plan that moves plausibly but ignores the scene and the subgoal.
     """
-    domain = get_domain(env_name)
-    with domain.make_env() as env:
-        env.reset(cases[0].task)     # forward kinematics only needs the robot
+    with kinematics(env_name) as env:
         ours = [suction_points(env, inverse_dynamics.predict_states(plan)) for plan in plans]
         oracle = [suction_points(env, inverse_dynamics.predict_states(c.oracle_video)) for c in cases]
     order = np.random.default_rng(seed).permutation(len(cases))

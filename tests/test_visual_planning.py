@@ -155,8 +155,9 @@ def test_grasp_errors_of_the_oracles_own_trajectories():
 
 
 def test_follow_plans_outcomes():
-    """The oracle's own videos achieve every subgoal; a still video holds nothing; p_psi following the
-    video of another case from this start holds the wrong object or nothing (never succeeds by chance here)."""
+    """The oracle's own videos achieve every subgoal and switch the suction on at a block's height; a still
+    video holds nothing; p_psi following the video of another case from this start holds the wrong object or
+    nothing (never succeeds by chance here)."""
     from hip_lite import inverse_dynamics, visual_planning as vp
 
     cases = vp.unseen_subgoal_cases("paint-block", 2)
@@ -167,6 +168,9 @@ def test_follow_plans_outcomes():
     assert set(vp.follow_plans("paint-block", cases, still, model)) == {"no grasp"}
     swapped = vp.follow_plans("paint-block", cases, truths[::-1], model)
     assert "done" not in set(swapped) and set(swapped) <= set(vp.OUTCOMES)
+    heights = vp.pick_heights("paint-block", truths, model)      # a block's top, 4 cm, or in a bowl a little higher
+    assert np.all((heights > 3.5) & (heights < 6.5)), heights
+    assert np.isnan(vp.pick_heights("paint-block", still, model)).all()
 
 
 def test_map_log_likelihood_peaks_at_the_cell_centre():

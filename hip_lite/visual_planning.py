@@ -239,22 +239,6 @@ def kinematics(env_name: str):
         yield env
 
 
-def suction_points(env, states: np.ndarray) -> np.ndarray | None:
-    """Table-plane tip positions (m) where the suction first switches on (the pick) and where it is last
-    on (the place), for a trajectory of robot states; None if the suction never switches on."""
-    tips = suction_tips(env, states)
-    return None if tips is None else tips[:, :2]
-
-
-def pick_heights(env_name: str, videos: np.ndarray, inverse_dynamics) -> np.ndarray:
-    """Per video (N, T, H, W, 3): the suction tip's height above the table (cm) where the suction first
-    switches on, as the inverse dynamics reads the frames; nan where it never does. The cup grips only
-    within `robot.SUCTION_RANGE` of a surface, so a plan whose arm stops short of the block holds nothing."""
-    with kinematics(env_name) as env:
-        tips = [suction_tips(env, inverse_dynamics.predict_states(video)) for video in videos]
-    return np.array([np.nan if t is None else 100 * t[0, 2] for t in tips])
-
-
 def grounding_accuracy(planner: VideoPlanner, env_name: str, n_tasks: int, seed: int = 0,
                        split: str = "unseen") -> dict:
     """How often the video model's grounding head finds the demonstration's pick and place cell (or a
@@ -272,17 +256,27 @@ def grasp_errors(env_name: str, cases: list[SubgoalCase], plans: np.ndarray, inv
     A graded view of what plan success (0 or 1) hides: both videos are read by the same inverse
     dynamics, and the tip position (forward kinematics) where the suction switches on and off is
     compared, in cm on the table. `shuffled` scores the oracle trajectory of another case as the plan:
-    the error of a plan that moves plausibly but ignores the scene and the subgoal.
+    the error of a plan that moves plausibly but ignores the scene and the subgoal. `pick_height_cm`:
+    the median tip height above the table where the suction switches on, plans and oracle (the cup grips
+    only within `robot.SUCTION_RANGE` of a surface, so an arm that stops short of the block holds nothing).
     """
     with kinematics(env_name) as env:
-        ours = [suction_points(env, inverse_dynamics.predict_states(plan)) for plan in plans]
-        oracle = [suction_points(env, inverse_dynamics.predict_states(c.oracle_video)) for c in cases]
+        ours = [suction_tips(env, inverse_dynamics.predict_states(plan)) for plan in plans]
+        oracle = [suction_tips(env, inverse_dynamics.predict_states(c.oracle_video)) for c in cases]
+    heights = {name: _median_pick_height(tips) for name, tips in (("pick_height_cm", ours), ("oracle_pick_height_cm", oracle))}
+    ours, oracle = ([None if t is None else t[:, :2] for t in tips] for tips in (ours, oracle))   # on the table
     order = np.random.default_rng(seed).permutation(len(cases))
     others = [None] * len(cases)
     for i, j in zip(order, np.roll(order, 1)):      # a cyclic shift: no case is paired with itself
         others[i] = oracle[j]
-    return {**_median_errors(ours, oracle), "suction_used": float(np.mean([o is not None for o in ours])),
+    return {**_median_errors(ours, oracle), **heights, "suction_used": float(np.mean([o is not None for o in ours])),
             "shuffled": _median_errors(others, oracle), "cases": len(cases)}
+
+
+def _median_pick_height(tips: list) -> float:
+    """Median height (cm) of the pick tips (`suction_tips`) of the trajectories that used the suction."""
+    heights = [100 * t[0, 2] for t in tips if t is not None]
+    return float(np.median(heights)) if heights else float("nan")
 
 
 def _median_errors(points: list, targets: list) -> dict:
@@ -318,9 +312,11 @@ def evaluate_plans(planner: VideoPlanner | BestOfK, env_name: str, cases: list[S
     plans, seconds = plan_cases(planner, cases, seed=seed, **guidance)
     truths = np.stack([c.oracle_video for c in cases])
     grasp = grasp_errors(env_name, cases, plans, inverse_dynamics, seed)
-    outcomes = outcome_fractions(follow_plans(env_name, cases, plans, inverse_dynamics))
+    per_plan = follow_plans(env_name, cases, plans, inverse_dynamics)
+    outcomes = outcome_fractions(per_plan)
     return {"fvd_proxy": fvd_proxy(fvd_encoder, truths, plans), "final_frame_error": final_frame_error(plans, truths),
-            "plan_success": outcomes["done"], "outcomes": outcomes,
+            "plan_success": outcomes["done"], "outcomes": outcomes, "outcome_per_plan": [str(o) for o in per_plan],
+            "pick_height_cm": grasp["pick_height_cm"], "oracle_pick_height_cm": grasp["oracle_pick_height_cm"],
             "pick_error_cm": grasp["pick_cm"], "place_error_cm": grasp["place_cm"],
             "shuffled_pick_error_cm": grasp["shuffled"]["pick_cm"], "shuffled_place_error_cm": grasp["shuffled"]["place_cm"],
             "suction_used": grasp["suction_used"], "seconds_per_plan": seconds, "cases": len(cases), "plans": plans}

@@ -141,22 +141,24 @@ def test_frechet_distance():
 
 def test_grasp_errors_of_the_oracles_own_trajectories():
     """The oracle's videos as plans pick and place where the oracle does (to the inverse dynamics'
-    precision); another case's trajectory misses; a still video never uses the suction."""
+    precision) at a block's height; another case's trajectory misses; a still video never uses the suction."""
     from hip_lite import inverse_dynamics, visual_planning as vp
 
     cases = vp.unseen_subgoal_cases("paint-block", 2)
     model = inverse_dynamics.load_released("paint-block", "resnet")
     oracle = vp.grasp_errors("paint-block", cases, np.stack([c.oracle_video for c in cases]), model)
     assert oracle["suction_used"] == 1.0 and oracle["pick_cm"] < 1.0 and oracle["place_cm"] < 1.0
+    # a block's top is 4 cm above the table, a little higher in a bowl; the plan is the oracle here
+    assert 3.5 < oracle["oracle_pick_height_cm"] < 6.5
+    assert abs(oracle["pick_height_cm"] - oracle["oracle_pick_height_cm"]) < 0.5
     assert oracle["shuffled"]["pick_cm"] > 5.0
     still = np.stack([np.repeat(c.observation[None], len(c.oracle_video), 0) for c in cases])
     frozen = vp.grasp_errors("paint-block", cases, still, model)
-    assert frozen["suction_used"] == 0.0 and np.isnan(frozen["pick_cm"])
+    assert frozen["suction_used"] == 0.0 and np.isnan(frozen["pick_cm"]) and np.isnan(frozen["pick_height_cm"])
 
 
 def test_follow_plans_outcomes():
-    """The oracle's own videos achieve every subgoal and switch the suction on at a block's height; a still
-    video holds nothing; p_psi following the video of another case from this start holds the wrong object or
+    """The oracle's own videos achieve every subgoal; a still video holds nothing; p_psi following the video of another case from this start holds the wrong object or
     nothing (never succeeds by chance here)."""
     from hip_lite import inverse_dynamics, visual_planning as vp
 
@@ -168,9 +170,6 @@ def test_follow_plans_outcomes():
     assert set(vp.follow_plans("paint-block", cases, still, model)) == {"no grasp"}
     swapped = vp.follow_plans("paint-block", cases, truths[::-1], model)
     assert "done" not in set(swapped) and set(swapped) <= set(vp.OUTCOMES)
-    heights = vp.pick_heights("paint-block", truths, model)      # a block's top, 4 cm, or in a bowl a little higher
-    assert np.all((heights > 3.5) & (heights < 6.5)), heights
-    assert np.isnan(vp.pick_heights("paint-block", still, model)).all()
 
 
 def test_map_log_likelihood_peaks_at_the_cell_centre():

@@ -95,12 +95,16 @@ class BestOfK:
         self.env_name = env_name
 
     def plan(self, observations: np.ndarray, subgoals: list[str], seed: int = 0, **kwargs) -> np.ndarray:
+        draws, scores = self.draw(observations, subgoals, seed, **kwargs)
+        return draws[np.arange(len(draws)), scores.argmax(1)]
+
+    def draw(self, observations: np.ndarray, subgoals: list[str], seed: int = 0, **kwargs) -> tuple[np.ndarray, np.ndarray]:
+        """All `candidates` plans per subgoal (B, K, T, H, W, 3) and their `scores` (B, K)."""
         B, K = len(observations), self.candidates
         draws = self.planner.plan(np.repeat(observations, K, 0), [w for w in subgoals for _ in range(K)],
                                   seed=seed, **kwargs)
         draws = draws.reshape(B, K, *draws.shape[1:])
-        scores = self.scores(draws, self.planner.grounding_maps(observations, subgoals).numpy())
-        return draws[np.arange(B), scores.argmax(1)]
+        return draws, self.scores(draws, self.planner.grounding_maps(observations, subgoals).numpy())
 
     def scores(self, draws: np.ndarray, maps: np.ndarray) -> np.ndarray:
         """(B, K) log-likelihood of each draw's pick and place under the pick and place maps; -inf for a
@@ -307,9 +311,15 @@ def evaluate_plans(planner: VideoPlanner | BestOfK, env_name: str, cases: list[S
     """FVD-proxy and final-frame error against the oracle's trajectories, plan success through p_psi and
     what the failures did (`follow_plans`' outcomes), pick and place errors (`grasp_errors`) and sampling
     time per plan, for one planner and guidance setting (omega, omega_prime, steps)."""
+    plans, seconds = plan_cases(planner, cases, seed=seed, **guidance)
+    return plan_metrics(plans, seconds, env_name, cases, inverse_dynamics, fvd_encoder, seed)
+
+
+def plan_metrics(plans: np.ndarray, seconds: float, env_name: str, cases: list[SubgoalCase], inverse_dynamics,
+                 fvd_encoder, seed: int = 0) -> dict:
+    """`evaluate_plans`' measures of plans already sampled (in `seconds` per plan)."""
     from hip_lite.video_metrics import fvd_proxy
 
-    plans, seconds = plan_cases(planner, cases, seed=seed, **guidance)
     truths = np.stack([c.oracle_video for c in cases])
     grasp = grasp_errors(env_name, cases, plans, inverse_dynamics, seed)
     per_plan = follow_plans(env_name, cases, plans, inverse_dynamics)
@@ -320,3 +330,32 @@ def evaluate_plans(planner: VideoPlanner | BestOfK, env_name: str, cases: list[S
             "pick_error_cm": grasp["pick_cm"], "place_error_cm": grasp["place_cm"],
             "shuffled_pick_error_cm": grasp["shuffled"]["pick_cm"], "shuffled_place_error_cm": grasp["shuffled"]["place_cm"],
             "suction_used": grasp["suction_used"], "seconds_per_plan": seconds, "cases": len(cases), "plans": plans}
+
+
+def selection_study(selector: BestOfK, env_name: str, cases: list[SubgoalCase], inverse_dynamics,
+                    batch: int = 16, seed: int = 0, **guidance) -> dict:
+    """Refinement by selection taken apart: every candidate plan of `selector` executed (`follow_plans`).
+
+    For the first k = 1, 2, 4, ... candidates: how often the plan the score picks succeeds ("selected"),
+    how often at least one of them would ("any": a perfect score's result, the ceiling of selection), and
+    a single draw's success ("single"). The gap between "selected" and "any" is the score's; the gap
+    between "any" and 1 is the sampler's. Also the chosen plans and the sampling time per subgoal, for
+    `plan_metrics`."""
+    began, draws, scores = time.perf_counter(), [], []
+    for i in range(0, len(cases), batch):
+        chunk = cases[i:i + batch]
+        d, s = selector.draw(np.stack([c.observation for c in chunk]), [c.subgoal for c in chunk], seed=seed + i,
+                               **guidance)
+        draws.append(d)
+        scores.append(s)
+    seconds = (time.perf_counter() - began) / len(cases)
+    draws, scores = np.concatenate(draws), np.concatenate(scores)
+    done = np.stack([follow_plans(env_name, cases, draws[:, k], inverse_dynamics) == "done"
+                     for k in range(draws.shape[1])], 1)                          # (N, K)
+    by_k = {}
+    for k in 2 ** np.arange(int(np.log2(draws.shape[1])) + 1):
+        picked = scores[:, :k].argmax(1)
+        by_k[int(k)] = {"selected": float(done[np.arange(len(cases)), picked].mean()),
+                        "any": float(done[:, :k].any(1).mean()), "single": float(done[:, :k].mean())}
+    return {"by_k": by_k, "plans": draws[np.arange(len(cases)), scores.argmax(1)], "seconds_per_plan": seconds,
+            "done": done, "scores": scores}

@@ -201,6 +201,24 @@ def test_best_of_one_is_the_plain_sampler_and_scores_need_suction():
     assert np.isneginf(scores[:, 0]).all() and np.isfinite(scores[:, 1]).all()
 
 
+def test_selection_study_bounds_and_chosen_plans():
+    """Among k candidates, the chosen plan succeeds no more often than "any of k", which never falls as k
+    grows; with one candidate all three agree; the chosen plans are `BestOfK.plan`'s (same seeds)."""
+    from hip_lite import inverse_dynamics, visual_planning as vp
+
+    planner = vp.VideoPlanner.released("paint-block")
+    idm = inverse_dynamics.load_released("paint-block", "resnet")
+    cases = vp.unseen_subgoal_cases("paint-block", 1)[:2]
+    selector = vp.BestOfK(planner, idm, "paint-block", 2)
+    study = vp.selection_study(selector, "paint-block", cases, idm, batch=1, seed=5, steps=5)
+    assert sorted(study["by_k"]) == [1, 2] and study["done"].shape == (2, 2)
+    one, two = study["by_k"][1], study["by_k"][2]
+    assert one["selected"] == one["any"] == one["single"]
+    assert two["selected"] <= two["any"] and two["single"] <= two["any"] and one["any"] <= two["any"]
+    chosen = vp.plan_cases(selector, cases, batch=1, seed=5, steps=5)[0]
+    assert np.array_equal(study["plans"], chosen)
+
+
 def test_elbo_choice_does_not_depend_on_the_candidates_order():
     """All candidates of a video share the same noise draws, so the winner is a property of the texts."""
     from hip_lite import visual_planning as vp

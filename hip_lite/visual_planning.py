@@ -2,10 +2,10 @@
 
 `VideoPlanner.plan(observations, subgoals)` samples tau_x ~ p_phi(tau_x | w, x_1) with guided DDIM
 (diffusion.ddim_sample) and decodes it; `BestOfK` refines by selection (several samples, the one the
-grounding head agrees with); `evaluate_plans` measures plans on unseen-task subgoals in
-the simulator: FVD-proxy and final-frame error against the oracle's trajectory from the same start,
-whether the inverse dynamics, following the plan, actually achieves the subgoal, and where it picks
-and places compared with the oracle.
+grounding head agrees with; `selection_study` executes every draw to show how far that can go);
+`evaluate_plans` measures plans on unseen-task subgoals in the simulator: FVD-proxy and final-frame
+error against the oracle's trajectory from the same start, whether the inverse dynamics, following the
+plan, actually achieves the subgoal, and where it picks and places compared with the oracle.
 """
 from __future__ import annotations
 
@@ -293,12 +293,19 @@ def _median_errors(points: list, targets: list) -> dict:
 def plan_cases(planner: VideoPlanner | BestOfK, cases: list[SubgoalCase], batch: int = 16, seed: int = 0,
                **kwargs) -> tuple[np.ndarray, float]:
     """Plans for every case and the sampling time per plan (s)."""
-    began, plans = time.perf_counter(), []
+    (plans,), seconds = _over_cases(planner.plan, cases, batch, seed, **kwargs)
+    return plans, seconds
+
+
+def _over_cases(sample, cases: list[SubgoalCase], batch: int, seed: int, **kwargs) -> tuple[list, float]:
+    """`sample(observations, subgoals, seed)` over the cases in batches (batch i seeded seed + i): each of
+    its outputs concatenated over the batches, and the time per case (s)."""
+    began, outputs = time.perf_counter(), []
     for i in range(0, len(cases), batch):
         chunk = cases[i:i + batch]
-        plans.append(planner.plan(np.stack([c.observation for c in chunk]), [c.subgoal for c in chunk],
-                                  seed=seed + i, **kwargs))
-    return np.concatenate(plans), (time.perf_counter() - began) / len(cases)
+        out = sample(np.stack([c.observation for c in chunk]), [c.subgoal for c in chunk], seed=seed + i, **kwargs)
+        outputs.append(out if isinstance(out, tuple) else (out,))
+    return [np.concatenate(parts) for parts in zip(*outputs)], (time.perf_counter() - began) / len(cases)
 
 
 def final_frame_error(plans: np.ndarray, truths: np.ndarray) -> float:
@@ -341,15 +348,7 @@ def selection_study(selector: BestOfK, env_name: str, cases: list[SubgoalCase], 
     a single draw's success ("single"). The gap between "selected" and "any" is the score's; the gap
     between "any" and 1 is the sampler's. Also the chosen plans and the sampling time per subgoal, for
     `plan_metrics`."""
-    began, draws, scores = time.perf_counter(), [], []
-    for i in range(0, len(cases), batch):
-        chunk = cases[i:i + batch]
-        d, s = selector.draw(np.stack([c.observation for c in chunk]), [c.subgoal for c in chunk], seed=seed + i,
-                               **guidance)
-        draws.append(d)
-        scores.append(s)
-    seconds = (time.perf_counter() - began) / len(cases)
-    draws, scores = np.concatenate(draws), np.concatenate(scores)
+    (draws, scores), seconds = _over_cases(selector.draw, cases, batch, seed, **guidance)
     done = np.stack([follow_plans(env_name, cases, draws[:, k], inverse_dynamics) == "done"
                      for k in range(draws.shape[1])], 1)                          # (N, K)
     by_k = {}

@@ -158,8 +158,8 @@ def test_grasp_errors_of_the_oracles_own_trajectories():
 
 
 def test_follow_plans_outcomes():
-    """The oracle's own videos achieve every subgoal; a still video holds nothing; p_psi following the video of another case from this start holds the wrong object or
-    nothing (never succeeds by chance here)."""
+    """The oracle's own videos achieve every subgoal; a still video holds nothing; p_psi following the
+    video of another case from this start holds the wrong object or nothing (never succeeds by chance here)."""
     from hip_lite import inverse_dynamics, visual_planning as vp
 
     cases = vp.unseen_subgoal_cases("paint-block", 2)

@@ -47,9 +47,9 @@ class DiffusionConfig:
                                # parameters, ~0.9 s per step of 32 on one core (64: 3.1M, 1.5 s)
     heads: int = 4
     p_uncond: float = 0.1      # probability of the null text token in training
-    steps: int = 27000         # a budget, not the model's identity: raise it and rerun to train on
+    steps: int = 32000         # a budget, not the model's identity: raise it and rerun to train on
                                # (a fresh machine continues from the released weights); the paint-block
-                               # release: 12,000 steps without grounding, then 15,000 grounded (`grow`)
+                               # release: 12,000 steps without grounding, then 20,000 grounded (`grow`)
     batch_size: int = 32
     lr: float = 3e-4
     ema: float = 0.999

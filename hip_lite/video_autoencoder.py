@@ -17,7 +17,9 @@ Loss: L1 on pixels plus L1 on image gradients and on frame differences, a percep
 that needs no downloaded network and weights edges and motion (the moving arm is what a plan is about).
 Pixels that differ from the table's colour weigh 5x: the arm, blocks and bowls cover a few percent of
 the image, and with a plain L1 the autoencoder first learns an empty table and only slowly the rest
-(measured: after 1,000 steps it drew no arm and no blocks at all).
+(measured: after 1,000 steps it drew no arm and no blocks at all). In kitchen-tasks the tiled floor
+differs from any one colour (90% of pixels counted as foreground, measured), so there pixels weigh 5x
+where they differ from their own median over the clip instead: what moves, the arm first.
 """
 from __future__ import annotations
 
@@ -48,10 +50,11 @@ class AutoencoderConfig:
     batch_size: int = 4        # videos per step (x T frames)
     lr: float = 5e-4
     seed: int = 0
+    foreground: str = "table-colour"   # which pixels weigh 5x (`foreground_weights`): "table-colour" or "motion"
 
 
 def autoencoder_config(env: str, scale: str) -> AutoencoderConfig:
-    full = AutoencoderConfig(env=env)
+    full = AutoencoderConfig(env=env, foreground="motion" if env == "kitchen-tasks" else "table-colour")
     if get_scale(scale).name == "full":
         return full
     return replace(full, train_tasks=get_scale(scale).train_tasks, steps=60, width=16)
@@ -181,20 +184,26 @@ class TriplaneAutoencoder(nn.Module):
 FOREGROUND_WEIGHT = 5.0
 
 
-def foreground_weights(target: torch.Tensor) -> torch.Tensor:
-    """(B,T,1,H,W): 1 on the table, up to FOREGROUND_WEIGHT where a pixel differs from the table's colour
-    (each video's median colour, since the table fills most of the image)."""
-    background = target.flatten(3).median(dim=3).values.median(dim=1).values       # (B, 3)
-    distance = (target - background[:, None, :, None, None]).abs().mean(dim=2, keepdim=True)
+def foreground_weights(target: torch.Tensor, foreground: str = "table-colour") -> torch.Tensor:
+    """(B,T,1,H,W): 1 on the background, up to FOREGROUND_WEIGHT where a pixel differs from it.
+    "table-colour": the background is each video's median colour (a plain table fills most of the image);
+    "motion": each pixel's median over the video (a textured scene), so what moves weighs most."""
+    if foreground == "motion":
+        background = target.median(dim=1, keepdim=True).values                       # (B, 1, 3, H, W)
+    elif foreground == "table-colour":
+        background = target.flatten(3).median(dim=3).values.median(dim=1).values[:, None, :, None, None]
+    else:
+        raise ValueError(f"unknown foreground {foreground!r}: 'table-colour' or 'motion'")
+    distance = (target - background).abs().mean(dim=2, keepdim=True)
     return 1 + (FOREGROUND_WEIGHT - 1) * (distance / 0.15).clamp(max=1.0)
 
 
-def reconstruction_loss(recon: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+def reconstruction_loss(recon: torch.Tensor, target: torch.Tensor, foreground: str = "table-colour") -> torch.Tensor:
     """Foreground-weighted L1 on pixels + L1 on x/y image gradients + L1 on frame differences ((B,T,3,H,W))."""
     def grads(v):
         return (v[..., 1:, :] - v[..., :-1, :], v[..., :, 1:] - v[..., :, :-1], v[:, 1:] - v[:, :-1])
     structure = sum(F.l1_loss(a, b) for a, b in zip(grads(recon), grads(target)))
-    w = foreground_weights(target)
+    w = foreground_weights(target, foreground)
     return (w * (recon - target).abs()).mean() / w.mean() + structure
 
 
@@ -210,7 +219,7 @@ def train_autoencoder(cfg: AutoencoderConfig, minutes: float | None = None, work
 
         def loss_fn(net, rng):
             batch = videos[torch.from_numpy(rng.integers(0, len(videos), cfg.batch_size))]
-            return reconstruction_loss(net(batch), to_unit(batch))
+            return reconstruction_loss(net(batch), to_unit(batch), cfg.foreground)
         return loss_fn
 
     return train_resumable("video_autoencoder", _identity(cfg), CODE_VERSION, model, make_loss, cfg.steps,
@@ -218,8 +227,10 @@ def train_autoencoder(cfg: AutoencoderConfig, minutes: float | None = None, work
 
 
 def _identity(cfg: AutoencoderConfig) -> dict:
-    """The config less the step budget: a longer run continues a finished one."""
-    return {k: v for k, v in asdict(cfg).items() if k != "steps"}
+    """The config less the step budget (a longer run continues a finished one), and less `foreground`
+    at its default (the models released before that field existed keep their identity)."""
+    return {k: v for k, v in asdict(cfg).items()
+            if k != "steps" and not (k == "foreground" and v == "table-colour")}
 
 
 # --- D_video in latent space (what the diffusion model and g_psi train on) ------------------------

@@ -5,7 +5,8 @@ import torch
 
 from hip_lite import diffusion
 from hip_lite.trajectory_classifier import TrajectoryClassifier, TrajectoryClassifierConfig, swap_neighbours
-from hip_lite.video_autoencoder import AutoencoderConfig, TriplaneAutoencoder, reconstruction_loss, to_unit
+from hip_lite.video_autoencoder import (AutoencoderConfig, TriplaneAutoencoder, autoencoder_config, foreground_weights,
+                                        reconstruction_loss, to_unit)
 from hip_lite.video_diffusion import DiffusionConfig, VideoDiffusion
 from hip_lite.video_metrics import frechet_distance
 
@@ -26,6 +27,26 @@ def test_triplane_shapes(autoencoder):
     assert torch.equal(autoencoder.pack([z_t, z_h, z_w]), z)
     assert tuple(autoencoder.decode(z).shape) == (2, 16, 3, 48, 64)
     assert reconstruction_loss(to_unit(video), to_unit(video)).item() == 0.0
+
+
+def test_motion_foreground_weighs_what_moves_on_a_textured_floor():
+    """On a striped floor the table-colour weights cover most pixels; the motion weights cover the moving
+    square (and not the stripes), which is why kitchen-tasks' autoencoder uses them."""
+    video = torch.zeros(1, 16, 48, 64, 3, dtype=torch.uint8)
+    video[..., ::4, :, :] = 200                       # floor stripes: a third of the rows, static
+    for t in range(16):
+        video[0, t, 20:28, 2 + 3 * t:10 + 3 * t] = torch.tensor([0, 255, 0], dtype=torch.uint8)
+    x = to_unit(video)
+    square = torch.zeros(1, 16, 1, 48, 64, dtype=torch.bool)
+    for t in range(16):
+        square[0, t, 0, 20:28, 2 + 3 * t:10 + 3 * t] = True
+    colour, motion = foreground_weights(x, "table-colour"), foreground_weights(x, "motion")
+    assert (colour[~square] > 1.5).float().mean() > 0.2          # the stripes count as foreground
+    assert (motion[~square] > 1.5).float().mean() < 0.01 and motion[square].min() > 4.9
+    assert autoencoder_config("kitchen-tasks", "full").foreground == "motion"
+    assert autoencoder_config("paint-block", "full").foreground == "table-colour"
+    with pytest.raises(ValueError, match="unknown foreground"):
+        foreground_weights(x, "edges")
 
 
 def test_triplane_needs_equal_widths(autoencoder):

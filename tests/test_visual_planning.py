@@ -33,7 +33,7 @@ def test_motion_foreground_weighs_what_moves_on_a_textured_floor():
     """On a striped floor the table-colour weights cover most pixels; the motion weights cover the moving
     square (and not the stripes), which is why kitchen-tasks' autoencoder uses them."""
     video = torch.zeros(1, 16, 48, 64, 3, dtype=torch.uint8)
-    video[..., ::4, :, :] = 200                       # floor stripes: a third of the rows, static
+    video[..., ::4, :, :] = 200                       # floor stripes: every fourth row, static
     for t in range(16):
         video[0, t, 20:28, 2 + 3 * t:10 + 3 * t] = torch.tensor([0, 255, 0], dtype=torch.uint8)
     x = to_unit(video)

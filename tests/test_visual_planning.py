@@ -37,9 +37,7 @@ def test_motion_foreground_weighs_what_moves_on_a_textured_floor():
     for t in range(16):
         video[0, t, 20:28, 2 + 3 * t:10 + 3 * t] = torch.tensor([0, 255, 0], dtype=torch.uint8)
     x = to_unit(video)
-    square = torch.zeros(1, 16, 1, 48, 64, dtype=torch.bool)
-    for t in range(16):
-        square[0, t, 0, 20:28, 2 + 3 * t:10 + 3 * t] = True
+    square = (video[..., 1] == 255)[:, :, None]        # (B, T, 1, H, W), as the weights
     colour, motion = foreground_weights(x, "table-colour"), foreground_weights(x, "motion")
     assert (colour[~square] > 1.5).float().mean() > 0.2          # the stripes count as foreground
     assert (motion[~square] > 1.5).float().mean() < 0.01 and motion[square].min() > 4.9

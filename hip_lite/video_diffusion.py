@@ -63,6 +63,8 @@ class DiffusionConfig:
 # releases and checkpoints keep their identity (and a grounded model can start from them)
 _LATER_FIELDS = {"grounding_heads": 0, "grounding_weight": 1.0}
 
+RELEASED_SNAPSHOT_EVERY = 4000  # steps between the snapshots that ship: 8 points for a 32,000-step curve
+
 
 def diffusion_config(env: str, scale: str) -> DiffusionConfig:
     full = DiffusionConfig(env=env)
@@ -383,20 +385,56 @@ def denoising_loss(model: VideoDiffusion, autoencoder: TriplaneAutoencoder, lm: 
 
 def snapshots(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: LanguageModel,
               cache: ArtifactCache | None = None) -> dict[int, VideoDiffusion]:
-    """The EMA snapshots saved so far during training, by step (for the accuracy-vs-time curve); for a
-    grounded model, those of the ungrounded run it grew from come first (`grow`)."""
-    cache = cache or ArtifactCache()
-    history = [replace(cfg, grounding_heads=0), cfg] if cfg.grounding_heads else [cfg]
+    """The EMA snapshots saved so far during training, by step (for the accuracy-vs-time curve): from
+    the training cache, else the released ones (`release_snapshots`); for a grounded model, those of the
+    ungrounded run it grew from come first (`grow`)."""
     found = {}
+    for config, step, state in _snapshot_states(cfg, autoencoder, lm, cache or ArtifactCache(), released=True):
+        model = VideoDiffusion(config, autoencoder.cfg.latent_channels, lm.cfg.dim)
+        model.load_state_dict({**state, **_net_from_ema(state)})
+        found[step] = model.eval()
+    return found
+
+
+def _snapshot_states(cfg: DiffusionConfig, autoencoder, lm, cache: ArtifactCache, released: bool):
+    """(config, step, EMA state) of every snapshot found, in training order."""
+    history = [replace(cfg, grounding_heads=0), cfg] if cfg.grounding_heads else [cfg]
     for config in history:
         identity = _identity(config, autoencoder, lm)
         for step in range(config.snapshot_every, config.steps + 1, config.snapshot_every):
-            # a run warm-started from released weights has no snapshots before its starting step
-            if (state := cache.load("video_diffusion.snapshot", {**identity, "step": step}, CODE_VERSION)) is not None:
-                model = VideoDiffusion(config, autoencoder.cfg.latent_channels, lm.cfg.dim)
-                model.load_state_dict({**state, **_net_from_ema(state)})
-                found[step] = model.eval()
-    return found
+            # a run warm-started from released weights has no cached snapshots before its starting step
+            state = cache.load("video_diffusion.snapshot", {**identity, "step": step}, CODE_VERSION)
+            if state is None and released:
+                try:
+                    state = load_weights(snapshot_weights_name(cfg.env, step), {**identity, "step": step})
+                except WeightsError:
+                    pass
+            if state is not None:
+                yield config, step, state
+
+
+def release_snapshots(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: LanguageModel,
+                      cache: ArtifactCache | None = None, every: int = RELEASED_SNAPSHOT_EVERY) -> list[int]:
+    """Release the cached snapshots at every `every` steps (fp16, ~3.7 MB each at full scale), so that
+    the accuracy-vs-time curve survives a machine without the training cache (a run spread over
+    several machines keeps only the last one's cache). Returns the steps released."""
+    done = []
+    for config, step, state in _snapshot_states(cfg, autoencoder, lm, cache or ArtifactCache(), released=False):
+        name, identity = snapshot_weights_name(cfg.env, step), {**_identity(config, autoencoder, lm), "step": step}
+        if step % every or _is_released(name, identity):
+            continue
+        save_weights(name, state, identity, retrain_command=retrain_command(cfg.env),
+                     full_precision=("latent_mean", "latent_std"))
+        done.append(step)
+    return done
+
+
+def _is_released(name: str, identity: dict) -> bool:
+    try:
+        load_weights(name, identity)
+    except WeightsError:
+        return False
+    return True
 
 
 def _net_from_ema(state: dict) -> dict:
@@ -408,17 +446,23 @@ def weights_name(env: str) -> str:
     return f"video_diffusion-{env}"
 
 
+def snapshot_weights_name(env: str, step: int) -> str:
+    return f"snapshots/{weights_name(env)}-{step:05d}"
+
+
 def retrain_command(env: str) -> str:
     return f"python -m hip_lite train video-diffusion --env {env} --scale full --release"
 
 
 def release(result: TrainResult, autoencoder: TriplaneAutoencoder, lm: LanguageModel) -> None:
-    """Only the EMA network ships (it is what samples); the raw one stays in the training cache."""
+    """Only the EMA network ships (it is what samples); the raw one stays in the training cache. Its
+    snapshots so far ship beside it (`release_snapshots`)."""
     model = result.model
     state = {k: v for k, v in model.state_dict().items() if not k.startswith("net.")}
     save_weights(weights_name(model.cfg.env), state, _identity(model.cfg, autoencoder, lm),
                  retrain_command=retrain_command(model.cfg.env), training_curve=result.log.curve(),
                  full_precision=("latent_mean", "latent_std"), training_seconds=round(result.log.seconds[-1], 1))
+    release_snapshots(model.cfg, autoencoder, lm)
 
 
 def load_released(env: str, autoencoder: TriplaneAutoencoder, lm: LanguageModel) -> VideoDiffusion:

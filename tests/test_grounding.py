@@ -1,4 +1,5 @@
-"""The grounding head of the video model: its labels, its maps, that it can learn, and the grown model."""
+"""The grounding head of the video model: its labels, its maps, that it can learn, the grown model, and
+the released snapshots of its training run."""
 import numpy as np
 import torch
 
@@ -7,10 +8,12 @@ from hip_lite.envs import get_domain
 from hip_lite.oracle import oracle_states
 from hip_lite.scales import FRAMES_PER_SUBGOAL
 from dataclasses import replace
+from types import SimpleNamespace
 
 from hip_lite.cache import ArtifactCache
 from hip_lite.training import TrainLog
-from hip_lite.video_diffusion import CODE_VERSION, DiffusionConfig, VideoDiffusion, _grown_from_ungrounded, _identity, grow
+from hip_lite.video_diffusion import (CODE_VERSION, DiffusionConfig, VideoDiffusion, _grown_from_ungrounded, _identity, grow,
+                                      release_snapshots, snapshots)
 
 
 def _chebyshev(a: int, b: int) -> int:
@@ -121,3 +124,23 @@ def test_a_grounded_run_grows_only_where_the_ungrounded_one_left_budget(tmp_path
     state, grown_log = _grown_from_ungrounded(replace(cfg, steps=150), ae, lm, model, cache, data)
     assert grown_log.steps_done == 100 and state["ema.inp.weight"][:, 8:].abs().max() == 0
     assert torch.equal(state["ema.grounding.keys.0.weight"], state["net.grounding.keys.0.weight"])
+
+
+def test_released_snapshots_stand_in_for_a_lost_training_cache(isolated_outputs):
+    ae, lm = _Stub(), _Stub()
+    ae.cfg, lm.cfg = SimpleNamespace(latent_channels=4), SimpleNamespace(dim=8)
+    cfg = DiffusionConfig(width=16, heads=2, steps=200, snapshot_every=50, grounding_heads=0)
+    cache = ArtifactCache(isolated_outputs / "training")
+    for step in (50, 100, 150, 200):
+        torch.manual_seed(step)
+        state = {k: v for k, v in VideoDiffusion(cfg, 4, 8).state_dict().items() if not k.startswith("net.")}
+        cache.save("video_diffusion.snapshot", {**_identity(cfg, ae, lm), "step": step}, CODE_VERSION, state)
+    assert release_snapshots(cfg, ae, lm, cache, every=100) == [100, 200]
+    assert release_snapshots(cfg, ae, lm, cache, every=100) == []         # nothing twice
+    assert sorted(snapshots(cfg, ae, lm, cache)) == [50, 100, 150, 200]
+    fresh = snapshots(cfg, ae, lm, ArtifactCache(isolated_outputs / "another machine"))
+    assert sorted(fresh) == [100, 200]
+    cached = snapshots(cfg, ae, lm, cache)
+    for step in (100, 200):       # the same weights, to fp16 rounding
+        assert torch.allclose(fresh[step].ema.inp.weight, cached[step].ema.inp.weight, atol=1e-3)
+    assert not torch.allclose(fresh[100].ema.inp.weight, fresh[200].ema.inp.weight)

@@ -292,6 +292,7 @@ def train_diffusion(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: 
         d = training_data()
         net.latent_mean.copy_(d["mean"])
         net.latent_std.copy_(d["std"])
+        net.to(memory_format=torch.channels_last)   # oneDNN's convolutions run ~15 % faster so on a CPU
         z, first, tokens, mask, cells = d["z"], d["first"], d["tokens"], d["mask"], d["cells"]
 
         def loss_fn(net, rng):

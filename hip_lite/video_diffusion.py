@@ -192,6 +192,8 @@ class VideoDiffusion(nn.Module):
         self.register_buffer("latent_mean", torch.zeros(1, latent_channels, 1, 1))
         self.register_buffer("latent_std", torch.ones(1, latent_channels, 1, 1))
         self.register_buffer("ema_updates", torch.zeros((), dtype=torch.long))
+        # channels-last: oneDNN's convolutions on a CPU ~10-15 % faster, in training and sampling alike
+        self.to(memory_format=torch.channels_last)
 
     @torch.no_grad()
     def update_ema(self) -> None:
@@ -292,7 +294,6 @@ def train_diffusion(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: 
         d = training_data()
         net.latent_mean.copy_(d["mean"])
         net.latent_std.copy_(d["std"])
-        net.to(memory_format=torch.channels_last)   # oneDNN's convolutions run ~15 % faster so on a CPU
         z, first, tokens, mask, cells = d["z"], d["first"], d["tokens"], d["mask"], d["cells"]
 
         def loss_fn(net, rng):

@@ -1,4 +1,5 @@
-"""Small measurements reported in the notebooks (rendering speed, the video model's cost per T)."""
+"""Small measurements reported in the notebooks and code (rendering speed, the video model's cost per T and
+per training step)."""
 from __future__ import annotations
 
 import time
@@ -47,3 +48,38 @@ def triplane_step_seconds(T: int, batch: int = 32, width: int = 64, repeats: int
     for _ in range(repeats):
         step()
     return (time.perf_counter() - start) / repeats
+
+
+def diffusion_step_seconds(env: str, flush_denormal: bool = True, steps: int = 10, seed: int = 0) -> float:
+    """Seconds per training step (the full-scale batch) of the released video model of `env` on its own
+    training data, with denormal floats flushed to zero (as `video_diffusion` sets on import) or not: a
+    trained grounding head's softmax makes them, and a CPU computes them many times slower. Builds
+    the training data first if the cache lacks it (minutes)."""
+    import torch
+
+    from hip_lite import language, video_autoencoder
+    from hip_lite import video_diffusion as vd
+
+    autoencoder, lm = video_autoencoder.load_released(env), language.load_released()
+    model = vd.load_released(env, autoencoder, lm).train()
+    data = vd.training_tensors(model.cfg, autoencoder, lm)
+    optimizer = torch.optim.AdamW(model.net.parameters(), lr=model.cfg.lr)
+    rng = np.random.default_rng(seed)
+
+    def step():
+        idx = torch.from_numpy(rng.integers(0, len(data["z"]), model.cfg.batch_size))
+        cells = None if data["cells"] is None else data["cells"][idx]
+        loss = model.loss(data["z"][idx], data["first"][idx], data["tokens"][idx], data["mask"][idx], rng, cells)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+
+    torch.set_flush_denormal(flush_denormal)
+    try:
+        step()  # warm-up
+        start = time.perf_counter()
+        for _ in range(steps):
+            step()
+        return (time.perf_counter() - start) / steps
+    finally:
+        torch.set_flush_denormal(True)

@@ -34,6 +34,11 @@ from hip_lite.training import TrainLog, TrainResult, train_resumable
 from hip_lite.video_autoencoder import TriplaneAutoencoder, encode_video_dataset
 from hip_lite.weights import WeightsError, fingerprint, load_weights, save_weights, weights_info
 
+# A confident grounding head's softmax underflows to denormal floats, which x86 CPUs compute many times
+# slower; in the convolutions that read its maps they made a training step 1.7x slower
+# (`benchmarks.diffusion_step_seconds`). Flush them to zero; threads started later inherit the mode.
+torch.set_flush_denormal(True)
+
 CODE_VERSION = "video-diffusion-1"
 TEXT_TOKENS = 12
 HEAD_PRETRAIN_STEPS = 800      # the grounding head fitted alone before a grown model's joint training
@@ -272,6 +277,19 @@ def _identity(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: Langua
     return {**config, "autoencoder": fingerprint(autoencoder), "text_encoder": fingerprint(lm)}
 
 
+def training_tensors(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: LanguageModel, workers: int = 1,
+                     cache: ArtifactCache | None = None) -> dict:
+    """D_video as the noise model trains on it: standardised latents `z` and first frames `first`, the
+    subgoals' word states `tokens` and `mask`, the grounding labels `cells` (None without a grounding
+    head), and the standardisation `mean` and `std`."""
+    data = encode_video_dataset(autoencoder, cfg.env, cfg.train_tasks, cfg.seed, workers, cache)
+    standardise = lambda z: (z - data["mean"]) / data["std"]
+    tokens, mask = SubgoalTokens(lm)(data["subgoals"])
+    cells = dataset_cells(cfg.env, cfg.train_tasks, cfg.seed, cache=cache) if cfg.grounding_heads else None
+    return dict(mean=data["mean"], std=data["std"], z=standardise(data["z"]), first=standardise(data["first"]),
+                tokens=tokens, mask=mask, cells=cells)
+
+
 def train_diffusion(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: LanguageModel,
                     minutes: float | None = None, workers: int = 1, cache: ArtifactCache | None = None) -> TrainResult:
     """Train (or resume / load) eps_phi on the latents of D_video."""
@@ -280,14 +298,8 @@ def train_diffusion(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: 
     loaded = {}
 
     def training_data() -> dict:
-        """D_video's standardised latents and word states, and the grounding labels (loaded once)."""
-        if not loaded:
-            data = encode_video_dataset(autoencoder, cfg.env, cfg.train_tasks, cfg.seed, workers, cache)
-            standardise = lambda z: (z - data["mean"]) / data["std"]
-            tokens, mask = SubgoalTokens(lm)(data["subgoals"])
-            cells = dataset_cells(cfg.env, cfg.train_tasks, cfg.seed, cache=cache) if cfg.grounding_heads else None
-            loaded.update(mean=data["mean"], std=data["std"], z=standardise(data["z"]),
-                          first=standardise(data["first"]), tokens=tokens, mask=mask, cells=cells)
+        if not loaded:        # loaded once, and only if there is training left to do
+            loaded.update(training_tensors(cfg, autoencoder, lm, workers, cache))
         return loaded
 
     def make_loss(net):

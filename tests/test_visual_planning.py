@@ -134,6 +134,12 @@ def test_noise_model_shapes_and_null_text():
     assert loss.ndim == 0 and torch.isfinite(loss)
 
 
+def test_the_video_model_flushes_denormal_floats():
+    # set on importing video_diffusion (above): a confident grounding map's denormals slow a CPU 1.5x
+    assert (torch.tensor([1e-39]) * 1.0).item() == 0.0
+    assert (torch.tensor([1e-37]) * 1.0).item() > 0.0
+
+
 def test_swap_neighbours_is_a_local_permutation():
     video = np.arange(16)[:, None, None, None] * np.ones((16, 2, 2, 3), dtype=np.int64)
     out = swap_neighbours(video, np.random.default_rng(0))

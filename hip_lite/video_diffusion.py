@@ -35,8 +35,9 @@ from hip_lite.video_autoencoder import TriplaneAutoencoder, encode_video_dataset
 from hip_lite.weights import WeightsError, fingerprint, load_weights, save_weights, weights_info
 
 # A confident grounding head's softmax underflows to denormal floats, which x86 CPUs compute many times
-# slower; in the convolutions that read its maps they made a training step 1.7x slower
-# (`benchmarks.diffusion_step_seconds`). Flush them to zero; threads started later inherit the mode.
+# slower; in the convolutions that read its maps they made a training step ~1.5x slower (object-arrange:
+# 1.19-1.31 s vs 0.83 s, `benchmarks.diffusion_step_seconds`). Flush them to zero; threads started later
+# inherit the mode.
 torch.set_flush_denormal(True)
 
 CODE_VERSION = "video-diffusion-1"

@@ -27,6 +27,8 @@ def _build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--only", nargs="+", metavar="NN", help="notebook number prefixes, e.g. 00 03")
     rep.add_argument("--out", help="folder for executed notebooks (default runs/<scale>/notebooks)")
     rep.add_argument("--force", action="store_true", help="rerun notebooks that are up to date")
+    rep.add_argument("--env", nargs="+", metavar="ENV",
+                     help="at full scale, the domains that per-domain notebooks (03, 05) run for (default: all)")
 
     ev = sub.add_parser("evaluate", help="closed-loop evaluation in the simulator")
     ev.add_argument("--env", required=True)
@@ -118,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "reproduce":
             from hip_lite.notebook_runner import reproduce
 
-            reproduce(args.scale, args.only, args.out, args.force)
+            reproduce(args.scale, args.only, args.out, args.force, args.env)
         elif args.command == "evaluate":
             _evaluate(args)
         elif args.command == "train":

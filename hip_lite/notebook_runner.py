@@ -7,10 +7,15 @@ import time
 from pathlib import Path
 
 from hip_lite import PACKAGE_DIR, REPO_ROOT
+from hip_lite.envs import DOMAINS, get_domain
 from hip_lite.figures import runs_dir
 from hip_lite.scales import get_scale
 
 NOTEBOOK_DIR = REPO_ROOT / "notebooks"
+# Notebooks that study one domain per run (their `env_name` parameter). At full scale one run takes
+# ~40 minutes, so `reproduce` runs them once per domain instead of looping inside the notebook: each
+# run stays within the 45-minute budget and writes its own figures/<name>_<env>.* files.
+PER_DOMAIN = ("03_visual_planning", "05_hip")
 
 
 def list_notebooks(only: list[str] | None = None) -> list[Path]:
@@ -24,39 +29,56 @@ def list_notebooks(only: list[str] | None = None) -> list[Path]:
     return books
 
 
-def _fingerprint(notebook: Path, scale: str) -> str:
-    """Changes when the notebook, any package source or the scale changes."""
-    digest = hashlib.sha256(notebook.read_bytes() + scale.encode())
+def notebook_runs(notebook: Path, scale: str, envs: list[str] | None = None) -> list[tuple[str, dict]]:
+    """(executed copy's file name, papermill parameters) for each run of `notebook` at `scale`: one run
+    with the notebook's defaults, except a PER_DOMAIN notebook at full scale, which runs once for each
+    of `envs` (default: every domain)."""
+    if scale != "full" or notebook.stem not in PER_DOMAIN:
+        return [(notebook.name, {"scale": scale})]
+    return [(f"{notebook.stem}-{env}.ipynb", {"scale": scale, "env_name": env}) for env in envs or DOMAINS]
+
+
+def _fingerprint(notebook: Path, parameters: dict) -> str:
+    """Changes when the notebook, any package source or the parameters change."""
+    digest = hashlib.sha256(notebook.read_bytes() + json.dumps(parameters, sort_keys=True).encode())
     for src in sorted(PACKAGE_DIR.rglob("*.py")):
         digest.update(src.read_bytes())
     return digest.hexdigest()
 
 
 def reproduce(scale: str = "ci", only: list[str] | None = None, out: str | Path | None = None,
-              force: bool = False) -> list[dict]:
-    """Execute the notebooks at `scale`; executed copies go to `out` (default runs/<scale>/notebooks)."""
+              force: bool = False, envs: list[str] | None = None) -> list[dict]:
+    """Execute the notebooks at `scale`; executed copies go to `out` (default runs/<scale>/notebooks).
+    `envs` limits the domains that the per-domain notebooks run for at full scale."""
     import papermill
 
     get_scale(scale)
+    for env in envs or ():
+        get_domain(env)
     out = Path(out) if out else runs_dir(scale) / "notebooks"
     out.mkdir(parents=True, exist_ok=True)
     stamp_path = out / ".stamps.json"
     stamps = json.loads(stamp_path.read_text()) if stamp_path.exists() else {}
     report = []
     for notebook in list_notebooks(only):
-        target = out / notebook.name
-        fingerprint = _fingerprint(notebook, scale)
-        if not force and target.exists() and stamps.get(notebook.name) == fingerprint:
-            print(f"{notebook.stem}: up to date, skipped")
-            report.append({"notebook": notebook.stem, "status": "skipped"})
-            continue
-        print(f"{notebook.stem}: running at scale {scale} ...", flush=True)
-        start = time.time()
-        papermill.execute_notebook(str(notebook), str(target), parameters={"scale": scale},
-                                   cwd=str(NOTEBOOK_DIR), kernel_name="python3", progress_bar=False)
-        seconds = time.time() - start
-        print(f"{notebook.stem}: done in {seconds:.0f} s -> {target}")
-        stamps[notebook.name] = fingerprint
-        stamp_path.write_text(json.dumps(stamps, indent=1))
-        report.append({"notebook": notebook.stem, "status": "ran", "seconds": round(seconds, 1)})
+        for name, parameters in notebook_runs(notebook, scale, envs):
+            report.append(_run_once(papermill, notebook, out / name, parameters, stamps, force))
+            stamp_path.write_text(json.dumps(stamps, indent=1))
     return report
+
+
+def _run_once(papermill, notebook: Path, target: Path, parameters: dict, stamps: dict, force: bool) -> dict:
+    """Run `notebook` with `parameters` into `target` unless an up-to-date copy is there."""
+    label = target.stem
+    fingerprint = _fingerprint(notebook, parameters)
+    if not force and target.exists() and stamps.get(target.name) == fingerprint:
+        print(f"{label}: up to date, skipped")
+        return {"notebook": label, "status": "skipped"}
+    print(f"{label}: running with {parameters} ...", flush=True)
+    start = time.time()
+    papermill.execute_notebook(str(notebook), str(target), parameters=parameters,
+                               cwd=str(NOTEBOOK_DIR), kernel_name="python3", progress_bar=False)
+    seconds = time.time() - start
+    print(f"{label}: done in {seconds:.0f} s -> {target}")
+    stamps[target.name] = fingerprint
+    return {"notebook": label, "status": "ran", "seconds": round(seconds, 1)}

@@ -31,6 +31,7 @@ def test_evaluate_oracle_json():
     (["evaluate", "--env", "paint-block", "--planner", "oracle", "--scale", "huge"], "unknown scale"),
     (["demo", "--env", "paint-block", "--goal", "make tea"], "unknown word"),
     (["reproduce", "--only", "99"], "no notebook matches"),
+    (["reproduce", "--scale", "full", "--only", "03", "--env", "nope"], "unknown env"),
     (["train", "world-model", "--env", "paint-block"], "unknown model"),
     (["evaluate", "--env", "paint-block", "--planner", "oracle", "--seed", "-1"], "non-negative"),
     (["fly"], "invalid choice"),
@@ -56,3 +57,21 @@ def test_readme_and_ci_run_the_same_test_command():
     assert commands, "README names no test command"
     ci = (REPO_ROOT / ".ci" / "run").read_text()
     assert all(c.strip() in ci for c in commands)
+
+
+def test_per_domain_notebooks_run_once_per_domain_at_full_scale():
+    from hip_lite.envs import DOMAINS
+    from hip_lite.notebook_runner import NOTEBOOK_DIR, PER_DOMAIN, list_notebooks, notebook_runs
+
+    for stem in PER_DOMAIN:
+        book = NOTEBOOK_DIR / f"{stem}.ipynb"
+        parameters = next(c for c in json.loads(book.read_text())["cells"]
+                          if "parameters" in c["metadata"].get("tags", []))
+        assert "env_name = " in "".join(parameters["source"]), f"{stem} has no env_name parameter"
+        runs = notebook_runs(book, "full")
+        assert [p["env_name"] for _, p in runs] == list(DOMAINS)
+        assert len({name for name, _ in runs}) == len(DOMAINS)      # one executed copy per domain
+        assert notebook_runs(book, "full", ["kitchen-tasks"])[0][1]["env_name"] == "kitchen-tasks"
+        assert notebook_runs(book, "ci") == [(book.name, {"scale": "ci"})]   # ci keeps the defaults
+    others = [b for b in list_notebooks() if b.stem not in PER_DOMAIN]
+    assert others and all(notebook_runs(b, "full") == [(b.name, {"scale": "full"})] for b in others)

@@ -54,8 +54,8 @@ class DiffusionConfig:
     heads: int = 4
     p_uncond: float = 0.1      # probability of the null text token in training
     steps: int = 32000         # a budget, not the model's identity: raise it and rerun to train on
-                               # (a fresh machine continues from the released weights); the paint-block
-                               # release: 12,000 steps without grounding, then 20,000 grounded (`grow`)
+                               # (a fresh machine continues from the released weights); per domain at
+                               # full scale: `FULL_STEPS`
     batch_size: int = 32
     lr: float = 3e-4
     ema: float = 0.999
@@ -72,8 +72,14 @@ _LATER_FIELDS = {"grounding_heads": 0, "grounding_weight": 1.0}
 RELEASED_SNAPSHOT_EVERY = 4000  # steps between the snapshots that ship: 8 points for a 32,000-step curve
 
 
+# Step budgets at full scale where they differ from the default. Paint-block's plan success was still
+# climbing at 32,000 steps (0.30, 0.39, 0.43 at 28k, 30k, 32k: notebook 03's curve), so it trains on. Its
+# first 12,000 steps were without grounding, the rest grounded (`grow`).
+FULL_STEPS = {"paint-block": 48000}
+
+
 def diffusion_config(env: str, scale: str) -> DiffusionConfig:
-    full = DiffusionConfig(env=env)
+    full = DiffusionConfig(env=env, steps=FULL_STEPS.get(env, DiffusionConfig.steps))
     if get_scale(scale).name == "full":
         return full
     # ci: a tiny net for 100 steps; lr 1e-3 so that its loss visibly falls in that time (at 3e-4 it
@@ -478,6 +484,20 @@ def release(result: TrainResult, autoencoder: TriplaneAutoencoder, lm: LanguageM
                  retrain_command=retrain_command(model.cfg.env), training_curve=result.log.curve(),
                  full_precision=("latent_mean", "latent_std"), training_seconds=round(result.log.seconds[-1], 1))
     release_snapshots(model.cfg, autoencoder, lm)
+
+
+def released_steps(env: str) -> int:
+    """How many steps the released model of `env` has trained (its budget may be larger: `FULL_STEPS`)."""
+    return TrainLog.from_curve(weights_info(weights_name(env), retrain_command(env))["training_curve"]).steps_done
+
+
+def require_released(env: str) -> None:
+    """Raise unless the released model of `env` has trained its full step budget: a full-scale notebook
+    evaluates finished models and must not start hours of training (or report a part-trained one)."""
+    done, budget = released_steps(env), diffusion_config(env, "full").steps
+    if done < budget:
+        raise WeightsError(f"the released video model of {env} has trained {done:,} of its {budget:,} steps; "
+                           f"train it on first: {retrain_command(env)}")
 
 
 def load_released(env: str, autoencoder: TriplaneAutoencoder, lm: LanguageModel) -> VideoDiffusion:

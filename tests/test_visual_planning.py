@@ -259,3 +259,17 @@ def test_elbo_choice_does_not_depend_on_the_candidates_order():
     assert [c[i] for c, i in zip(candidates, chosen)] == [c[::-1][i] for c, i in zip(candidates, flipped)]
     same = vp.elbo_choice(planner, videos[:1], [[candidates[0][0]] * 3], draws=4)
     assert same.tolist() == [0]   # equal texts tie; the first wins
+
+
+def test_a_full_scale_notebook_refuses_a_part_trained_video_model(monkeypatch):
+    """Notebook 03 at full scale evaluates finished models: one released below its step budget is a clear
+    error naming the command that trains it on, not hours of training inside the notebook."""
+    from hip_lite import video_diffusion as vd
+    from hip_lite.weights import WeightsError
+
+    done = vd.released_steps("object-arrange")
+    monkeypatch.setitem(vd.FULL_STEPS, "object-arrange", done)
+    vd.require_released("object-arrange")
+    monkeypatch.setitem(vd.FULL_STEPS, "object-arrange", done + 1000)
+    with pytest.raises(WeightsError, match="train video-diffusion --env object-arrange"):
+        vd.require_released("object-arrange")

@@ -22,7 +22,7 @@ from hip_lite import diffusion
 from hip_lite.cache import ArtifactCache
 from hip_lite.datasets import load_dataset
 from hip_lite.scales import get_scale
-from hip_lite.training import TrainResult, train_resumable
+from hip_lite.training import TrainResult, released_run, train_resumable
 from hip_lite.video_autoencoder import TriplaneAutoencoder, encode_video_dataset
 from hip_lite.video_diffusion import timestep_embedding
 from hip_lite.weights import fingerprint, load_weights, save_weights
@@ -130,8 +130,10 @@ def train_trajectory_classifier(cfg: TrajectoryClassifierConfig, autoencoder: Tr
             return F.binary_cross_entropy_with_logits(net(diffusion.q_sample(z0, k, noise), k), labels)
         return loss_fn
 
-    return train_resumable("trajectory_classifier", _identity(cfg, autoencoder), CODE_VERSION, model, make_loss,
-                           cfg.steps, cfg.lr, 0.01, cfg.seed, minutes, cache)
+    identity = _identity(cfg, autoencoder)
+    # without a training cache (a fresh machine), the released weights of this very model are the run
+    return train_resumable("trajectory_classifier", identity, CODE_VERSION, model, make_loss, cfg.steps, cfg.lr,
+                           0.01, cfg.seed, minutes, cache, warm_start=released_run(weights_name(cfg.env), identity))
 
 
 @torch.no_grad()

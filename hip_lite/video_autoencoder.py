@@ -33,7 +33,7 @@ from torch.nn import functional as F
 from hip_lite.cache import ArtifactCache
 from hip_lite.datasets import load_dataset
 from hip_lite.scales import FRAMES_PER_SUBGOAL, get_scale
-from hip_lite.training import TrainResult, train_resumable
+from hip_lite.training import TrainResult, released_run, train_resumable
 from hip_lite.weights import fingerprint, load_weights, save_weights
 
 CODE_VERSION = "video-autoencoder-2"  # 2: foreground-weighted loss
@@ -222,8 +222,10 @@ def train_autoencoder(cfg: AutoencoderConfig, minutes: float | None = None, work
             return reconstruction_loss(net(batch), to_unit(batch), cfg.foreground)
         return loss_fn
 
+    # without a training cache (a fresh machine), the released weights of this very model are the run
     return train_resumable("video_autoencoder", _identity(cfg), CODE_VERSION, model, make_loss, cfg.steps,
-                           cfg.lr, 0.0, cfg.seed, minutes, cache, extendable=True)
+                           cfg.lr, 0.0, cfg.seed, minutes, cache, extendable=True,
+                           warm_start=released_run(weights_name(cfg.env), _identity(cfg)))
 
 
 def _identity(cfg: AutoencoderConfig) -> dict:

@@ -358,3 +358,32 @@ def selection_study(selector: BestOfK, env_name: str, cases: list[SubgoalCase], 
                         "any": float(done[:, :k].any(1).mean()), "single": float(done[:, :k].mean())}
     return {"by_k": by_k, "plans": draws[np.arange(len(cases)), scores.argmax(1)], "seconds_per_plan": seconds,
             "done": done, "scores": scores}
+
+
+# --- the committed full-scale results, across domains -----------------------------------------------------
+HIP_SETTING = "omega=4, omega'=1 (HiP)"          # notebook 03's names of its guidance settings
+BEST_OF_8_SETTING = "omega=4, omega'=1, best of 8"
+
+
+def committed_summary(env_names, steps: int = 25) -> list[dict]:
+    """Notebook 03's headline numbers at full scale, one row per domain with a committed result
+    (`figures/visual_planning_<env>.result.json`): plan success (one draw, and best of 8), FVD-proxy
+    beside shuffled real trajectories, final-frame error beside a still video, sampling time with
+    `steps` DDIM steps (the planner's default) against the paper's 7.32 s on a GPU."""
+    from hip_lite.figures import load_result
+
+    rows = []
+    for env in env_names:
+        result = load_result(f"visual_planning_{env}", "full")
+        if result is None:
+            continue
+        hip = result["settings"][HIP_SETTING]
+        rows.append({"env": env, "cases": result["cases"], "model_steps": result["training_curve"][-1]["step"],
+                     "plan_success": hip["plan_success"],
+                     "best_of_8": result["settings"].get(BEST_OF_8_SETTING, {}).get("plan_success"),
+                     "fvd_proxy": hip["fvd_proxy"], "shuffled_fvd_proxy": result["shuffled_fvd_proxy"],
+                     "final_frame_error": hip["final_frame_error"],
+                     "still_final_frame_error": result["still_final_frame_error"],
+                     "seconds_per_subgoal": result["seconds_per_subgoal"][str(steps)],
+                     "paper_seconds_per_subgoal": result["paper_seconds_per_subgoal"]})
+    return rows

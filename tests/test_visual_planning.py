@@ -273,3 +273,34 @@ def test_a_full_scale_notebook_refuses_a_part_trained_video_model(monkeypatch):
     monkeypatch.setitem(vd.FULL_STEPS, "object-arrange", done + 1000)
     with pytest.raises(WeightsError, match="train video-diffusion --env object-arrange"):
         vd.require_released("object-arrange")
+
+
+def test_committed_summary_reads_each_domains_result_and_skips_missing_ones(monkeypatch):
+    from hip_lite import figures
+    from hip_lite import visual_planning as vp
+
+    hip = {"plan_success": 0.5, "fvd_proxy": 0.4, "final_frame_error": 4.0}
+    result = {"cases": 100, "settings": {vp.HIP_SETTING: hip}, "shuffled_fvd_proxy": 14.0,
+              "still_final_frame_error": 4.1, "seconds_per_subgoal": {"10": 0.3, "25": 0.6},
+              "paper_seconds_per_subgoal": 7.32, "training_curve": [{"step": 30000}, {"step": 32000}]}
+    monkeypatch.setattr(figures, "load_result", lambda name, scale="full":
+                        result if name == "visual_planning_object-arrange" and scale == "full" else None)
+    rows = vp.committed_summary(["paint-block", "object-arrange"])
+    assert [r["env"] for r in rows] == ["object-arrange"]
+    assert rows[0]["model_steps"] == 32000 and rows[0]["seconds_per_subgoal"] == 0.6
+    assert rows[0]["best_of_8"] is None and rows[0]["plan_success"] == 0.5
+
+
+def test_a_machine_without_the_training_cache_takes_the_released_autoencoder_and_g_psi(tmp_path, monkeypatch):
+    """Full-scale notebooks call the train functions; on a fresh machine (empty cache) these must return the
+    released models, not train them again (the object-arrange autoencoder took 104 minutes)."""
+    from hip_lite import trajectory_classifier as tc
+    from hip_lite import video_autoencoder as vae
+
+    monkeypatch.setenv("HIP_LITE_CACHE", str(tmp_path / "cache"))
+    run = vae.train_autoencoder(vae.autoencoder_config("object-arrange", "full"))
+    assert run.done and run.from_release and run.log.steps_done == vae.autoencoder_config("object-arrange", "full").steps
+    autoencoder = vae.load_released("object-arrange")
+    g = tc.train_trajectory_classifier(tc.trajectory_classifier_config("object-arrange", "full"), autoencoder)
+    assert g.done and g.from_release
+    assert all(torch.equal(a, b) for a, b in zip(run.model.state_dict().values(), autoencoder.state_dict().values()))

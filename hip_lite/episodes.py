@@ -24,12 +24,13 @@ class EpisodeResult:
     goal: str
     success: float
     subgoals: list[str]
+    completed: list[bool]       # per subgoal: its effect holds after its plan ran and did not before
     timer: Timer
     clips: list[Clip] = field(default_factory=list)
 
     def as_dict(self) -> dict:
         return {"goal": self.goal, "success": self.success, "subgoals": self.subgoals,
-                "timing": self.timer.summary()}
+                "completed": self.completed, "timing": self.timer.summary()}
 
 
 def run_episode(domain: Domain, env: TabletopEnv, planner: Planner, task, record: bool = False) -> EpisodeResult:
@@ -38,7 +39,7 @@ def run_episode(domain: Domain, env: TabletopEnv, planner: Planner, task, record
     goal = domain.goal_text(task)
     obs = env.reset(task)
     planner.reset(env, task, goal)
-    subgoals, clips = [], []
+    subgoals, completed, clips = [], [], []
     for _ in range(domain.max_subgoals):
         if env.success() >= 1.0:
             break
@@ -46,12 +47,14 @@ def run_episode(domain: Domain, env: TabletopEnv, planner: Planner, task, record
         if plan is None:
             break
         subgoals.append(plan.subgoal)
+        held_before = env.subgoal_done(plan.subgoal)
         frames, states = [obs], [env.state()]
         with timer("action_execution"):
             for t, action in enumerate(plan.actions):  # without a recording, only the last frame is needed
                 frames.append(env.step(action, render=record or t == len(plan.actions) - 1))
                 states.append(env.state())
         obs = frames[-1]
+        completed.append(not held_before and bool(env.subgoal_done(plan.subgoal)))
         if record:
             clips.append(Clip(plan.subgoal, np.stack(frames), np.stack(states).astype(np.float32), plan.video))
-    return EpisodeResult(goal, float(env.success()), subgoals, timer, clips)
+    return EpisodeResult(goal, float(env.success()), subgoals, completed, timer, clips)

@@ -37,8 +37,10 @@ def evaluate(env: str, planner: str, split: str, tasks: int, seed: int = 0, scal
     for row in rows:
         timer.merge(row.pop("_timer"))
     successes = [r["success"] for r in rows]
+    completed = [c for r in rows for c in r["completed"]]
     return {"env": env, "planner": planner, "split": split, "tasks": tasks, "seed": seed, "scale": scale,
             "success_rate": float(np.mean(successes)) if successes else 0.0,
+            "subgoals_completed": int(sum(completed)), "subgoals_attempted": len(completed),
             "results": sorted(rows, key=lambda r: r["task"]), "timing": timer.summary()}
 
 
@@ -53,3 +55,22 @@ def success_over_seeds(env: str, planner: str, split: str, tasks: int, seeds, sc
     """Success rate of `planner` on `tasks` tasks per seed: (mean, standard error) over `seeds`."""
     return mean_and_stderr([evaluate(env, planner, split, tasks, seed=s, scale=scale, workers=workers)["success_rate"]
                             for s in seeds])
+
+
+def committed_summary(env_names) -> list[dict]:
+    """Notebook 05's headline at full scale, one row per domain and planner with a committed result
+    (`figures/hip_<env>.result.json`): success in % on each split as (mean, standard error over seeds),
+    beside the paper's (None where it reports none)."""
+    from hip_lite.figures import load_result
+    from hip_lite.paper import paper_success
+
+    rows = []
+    for env in env_names:
+        result = load_result(f"hip_{env}", "full")
+        for planner, by_split in (result or {}).get("success", {}).items():
+            row = {"env": env, "planner": planner}
+            for split, values in by_split.items():
+                mean, se = mean_and_stderr(values)
+                row[split], row[f"paper_{split}"] = (100 * mean, 100 * se), paper_success(planner, env, split)
+            rows.append(row)
+    return rows

@@ -166,6 +166,20 @@ def test_mean_and_stderr_over_seeds():
     assert mean == 0.8 and np.isnan(se)
 
 
+def test_committed_hip_summary_is_in_percent_beside_the_papers_numbers(monkeypatch):
+    from hip_lite import evaluation, figures
+
+    result = {"success": {"hip": {"seen": [0.9, 1.0, 0.8], "unseen": [0.5, 0.5, 0.5]},
+                          "hip-no-refinement": {"unseen": [0.1, 0.2, 0.3]}}, "failure_causes": {}}
+    monkeypatch.setattr(figures, "load_result", lambda name, scale="full":
+                        result if name == "hip_kitchen-tasks" and scale == "full" else None)
+    rows = evaluation.committed_summary(["paint-block", "kitchen-tasks"])
+    assert [(r["env"], r["planner"]) for r in rows] == [("kitchen-tasks", "hip"), ("kitchen-tasks", "hip-no-refinement")]
+    assert rows[0]["seen"] == pytest.approx((90.0, 10 / np.sqrt(3))) and rows[0]["unseen"] == (50.0, 0.0)
+    assert rows[0]["paper_unseen"] == (83.5, 10.2)
+    assert rows[1]["paper_unseen"] is None and "seen" not in rows[1]
+
+
 def test_released_weights_of_a_fixed_budget_are_a_finished_run(isolated_outputs, tmp_path):
     """On an empty cache, released weights of the same identity are returned as they are: no data is
     loaded and nothing trains (a full-scale notebook on a fresh machine must not retrain for hours)."""

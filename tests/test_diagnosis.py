@@ -48,6 +48,12 @@ def test_the_oracle_has_nothing_to_diagnose(paint_block):
     assert result.success == 1.0 and all(s.achieved and s.plan.subgoal == s.oracle_subgoal for s in steps)
 
 
+def test_a_plan_that_does_not_move_completes_no_subgoal(paint_block):
+    with paint_block.make_env() as env:
+        result, _ = _episode(paint_block, env, StandStill())
+    assert result.subgoals and not any(result.completed)   # the premise of notebook 05's ci floor
+
+
 def test_each_planted_cause_is_found(paint_block):
     with paint_block.make_env() as env:
         _, steps = _episode(paint_block, env, StandStill(wrong=True))

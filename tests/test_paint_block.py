@@ -73,6 +73,7 @@ def test_oracle_solves_every_task(paint_block, paint_env, split):
         result = run_episode(paint_block, paint_env, OraclePlanner(), task)
         assert result.success == 1.0, result.goal
         assert len(result.subgoals) == len(paint_env.plan())
+        assert result.completed == [True] * len(result.subgoals), "an oracle subgoal's effect did not appear"
 
 
 def test_nothing_is_solved_at_the_start(paint_block, paint_env):

@@ -50,7 +50,7 @@ def _build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser("demo", help="plan and execute one task, write an animation")
     demo.add_argument("--env", required=True)
-    demo.add_argument("--planner", default="oracle")
+    demo.add_argument("--planner", default="hip", help="default: hip (Algorithm 1 with the released models)")
     demo.add_argument("--goal", help="goal text (default: a random unseen task)")
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--out", help="GIF path (default: runs/demo.gif)")
@@ -110,7 +110,8 @@ def _demo(args) -> None:
     with domain.make_env() as env:
         result = run_episode(domain, env, planner, task, record=True)
     path = write_gif(episode_animation(result.clips, result.goal), out)
-    print(f"goal: {result.goal}\nsubgoals: {len(result.subgoals)}, success: {result.success:.2f}\nwrote {path}")
+    print(f"goal: {result.goal}\nplanner: {args.planner}\nsubgoals: {len(result.subgoals)}, "
+          f"success: {result.success:.2f}\nwrote {path}")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -46,10 +46,17 @@ def test_bad_input_is_one_line_without_traceback(args, needle):
 
 def test_demo_writes_a_gif(tmp_path):
     gif = tmp_path / "demo.gif"
-    out = run_cli("demo", "--env", "paint-block", "--goal",
+    out = run_cli("demo", "--env", "paint-block", "--planner", "oracle", "--goal",
                   "in brown box, stack pink block on red block and place blue block left of them", "--out", str(gif))
     assert out.returncode == 0, out.stderr
     assert gif.read_bytes()[:6] == b"GIF89a" and "success: 1.00" in out.stdout
+
+
+def test_demo_runs_hip_by_default(tmp_path):
+    gif = tmp_path / "demo.gif"
+    out = run_cli("demo", "--env", "kitchen-tasks", "--out", str(gif))
+    assert out.returncode == 0, out.stderr
+    assert gif.read_bytes()[:6] == b"GIF89a" and "planner: hip\n" in out.stdout
 
 
 def test_readme_and_ci_run_the_same_test_command():

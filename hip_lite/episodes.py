@@ -25,20 +25,26 @@ class EpisodeResult:
     success: float
     subgoals: list[str]
     completed: list[bool]       # per subgoal: its effect holds after its plan ran and did not before
+    progress: float             # fraction of the oracle's plan for the task reached (see `run_episode`)
     timer: Timer
     clips: list[Clip] = field(default_factory=list)
 
     def as_dict(self) -> dict:
         return {"goal": self.goal, "success": self.success, "subgoals": self.subgoals,
-                "completed": self.completed, "timing": self.timer.summary()}
+                "completed": self.completed, "progress": self.progress, "timing": self.timer.summary()}
 
 
 def run_episode(domain: Domain, env: TabletopEnv, planner: Planner, task, record: bool = False) -> EpisodeResult:
-    """Run `planner` on `task` until success, the planner stops, or the subgoal budget is spent."""
+    """Run `planner` on `task` until success, the planner stops, or the subgoal budget is spent.
+
+    Besides success, the episode's `progress`: the fraction of the oracle's plan for the task whose
+    subgoals held after some executed plan and not at the start, a partial credit that tells planners
+    apart when few tasks succeed (kitchen-tasks' success is already such a fraction)."""
     timer = Timer()
     goal = domain.goal_text(task)
     obs = env.reset(task)
     planner.reset(env, task, goal)
+    reached = {w: False for w in domain.plan_of(task) if not env.subgoal_done(w)}
     subgoals, completed, clips = [], [], []
     for _ in range(domain.max_subgoals):
         if env.success() >= 1.0:
@@ -55,6 +61,8 @@ def run_episode(domain: Domain, env: TabletopEnv, planner: Planner, task, record
                 states.append(env.state())
         obs = frames[-1]
         completed.append(not held_before and bool(env.subgoal_done(plan.subgoal)))
+        reached.update({w: True for w, held in reached.items() if not held and env.subgoal_done(w)})
         if record:
             clips.append(Clip(plan.subgoal, np.stack(frames), np.stack(states).astype(np.float32), plan.video))
-    return EpisodeResult(goal, float(env.success()), subgoals, completed, timer, clips)
+    progress = float(np.mean(list(reached.values()))) if reached else 1.0   # nothing left to do at the start
+    return EpisodeResult(goal, float(env.success()), subgoals, completed, progress, timer, clips)

@@ -40,6 +40,7 @@ def evaluate(env: str, planner: str, split: str, tasks: int, seed: int = 0, scal
     completed = [c for r in rows for c in r["completed"]]
     return {"env": env, "planner": planner, "split": split, "tasks": tasks, "seed": seed, "scale": scale,
             "success_rate": float(np.mean(successes)) if successes else 0.0,
+            "progress_rate": float(np.mean([r["progress"] for r in rows])) if rows else 0.0,
             "subgoals_completed": int(sum(completed)), "subgoals_attempted": len(completed),
             "results": sorted(rows, key=lambda r: r["task"]), "timing": timer.summary()}
 

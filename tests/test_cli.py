@@ -21,6 +21,7 @@ def test_evaluate_oracle_json():
     assert {"env", "planner", "split", "tasks", "seed", "success_rate", "results", "timing"} <= set(report)
     assert report["success_rate"] == 1.0 and len(report["results"]) == 3
     assert report["subgoals_completed"] == report["subgoals_attempted"] > 0
+    assert report["progress_rate"] == 1.0 and all(r["progress"] == 1.0 for r in report["results"])
     assert all({"goal", "success"} <= set(r) for r in report["results"])
     assert {"action_planning", "action_execution"} <= set(report["timing"])
 

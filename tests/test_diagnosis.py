@@ -46,12 +46,14 @@ def test_the_oracle_has_nothing_to_diagnose(paint_block):
     with paint_block.make_env() as env:
         result, steps = _episode(paint_block, env, OraclePlanner())
     assert result.success == 1.0 and all(s.achieved and s.plan.subgoal == s.oracle_subgoal for s in steps)
+    assert result.progress == 1.0
 
 
 def test_a_plan_that_does_not_move_completes_no_subgoal(paint_block):
     with paint_block.make_env() as env:
         result, _ = _episode(paint_block, env, StandStill())
     assert result.subgoals and not any(result.completed)   # the premise of notebook 05's ci floor
+    assert result.progress == 0.0
 
 
 def test_each_planted_cause_is_found(paint_block):

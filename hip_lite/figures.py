@@ -66,3 +66,9 @@ def load_result(name: str, scale: str = "full") -> dict | None:
     """The `data` of a saved result table, or None when it has not been produced yet."""
     path = figures_dir(scale) / f"{name}.result.json"
     return json.loads(path.read_text())["data"] if path.exists() else None
+
+
+def load_provenance(name: str, scale: str = "full") -> dict | None:
+    """The provenance record of a saved result table, or None when it has not been produced yet."""
+    path = figures_dir(scale) / f"{name}.result.json"
+    return json.loads(path.read_text())["provenance"] if path.exists() else None

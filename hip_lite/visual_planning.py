@@ -365,6 +365,17 @@ HIP_SETTING = "omega=4, omega'=1 (HiP)"          # notebook 03's names of its gu
 BEST_OF_8_SETTING = "omega=4, omega'=1, best of 8"
 
 
+def with_earlier_points(curve: list[dict], committed: list[dict] | None, commit: str | None) -> list[dict]:
+    """`curve` preceded by the points of a committed curve below its first step, each marked with the
+    commit that measured it (a point already marked keeps its mark). A machine whose cache lacks a
+    model's early snapshots (only every fourth ships, and paint-block's only from 32,000 steps) so
+    keeps the whole training history in the result it commits."""
+    if not curve or not committed:
+        return curve
+    first = min(p["step"] for p in curve)
+    return [{"measured_at": commit, **p} for p in committed if p["step"] < first] + curve
+
+
 def committed_summary(env_names, steps: int = 25) -> list[dict]:
     """Notebook 03's headline numbers at full scale, one row per domain with a committed result
     (`figures/visual_planning_<env>.result.json`): plan success (one draw, and best of 8), FVD-proxy

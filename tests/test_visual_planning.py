@@ -275,6 +275,18 @@ def test_a_full_scale_notebook_refuses_a_part_trained_video_model(monkeypatch):
         vd.require_released("object-arrange")
 
 
+def test_a_curve_keeps_the_committed_points_below_its_first_step_marked_with_their_commit():
+    from hip_lite import visual_planning as vp
+
+    committed = [{"step": 2000, "measured_at": "aaa"}, {"step": 4000}, {"step": 6000}]
+    curve = [{"step": 6000, "plan_success": 0.5}, {"step": 8000}]
+    joined = vp.with_earlier_points(curve, committed, "bbb")
+    assert [p["step"] for p in joined] == [2000, 4000, 6000, 8000]
+    assert [p.get("measured_at") for p in joined] == ["aaa", "bbb", None, None]   # this run's own points unmarked
+    assert joined[2]["plan_success"] == 0.5                                        # a step measured again is this run's
+    assert vp.with_earlier_points(curve, None, None) == curve
+
+
 def test_committed_summary_reads_each_domains_result_and_skips_missing_ones(monkeypatch):
     from hip_lite import figures
     from hip_lite import visual_planning as vp

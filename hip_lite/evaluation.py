@@ -51,6 +51,12 @@ def mean_and_stderr(values) -> tuple[float, float]:
     return float(v.mean()), float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else float("nan")
 
 
+def percent_mean_and_stderr(values) -> tuple[float, float]:
+    """`mean_and_stderr` of rates in [0, 1], in %, as the paper reports success."""
+    mean, se = mean_and_stderr(values)
+    return 100 * mean, 100 * se
+
+
 def success_over_seeds(env: str, planner: str, split: str, tasks: int, seeds, scale: str = "ci",
                        workers: int = 1) -> tuple[float, float]:
     """Success rate of `planner` on `tasks` tasks per seed: (mean, standard error) over `seeds`."""
@@ -71,7 +77,6 @@ def committed_summary(env_names) -> list[dict]:
         for planner, by_split in (result or {}).get("success", {}).items():
             row = {"env": env, "planner": planner}
             for split, values in by_split.items():
-                mean, se = mean_and_stderr(values)
-                row[split], row[f"paper_{split}"] = (100 * mean, 100 * se), paper_success(planner, env, split)
+                row[split], row[f"paper_{split}"] = percent_mean_and_stderr(values), paper_success(planner, env, split)
             rows.append(row)
     return rows

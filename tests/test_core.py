@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from hip_lite.cache import ArtifactCache, artifact_key, source_hash
-from hip_lite.evaluation import mean_and_stderr
+from hip_lite.evaluation import mean_and_stderr, percent_mean_and_stderr
 from hip_lite.figures import figures_dir, save_figure, save_result, load_result
 from hip_lite.scales import get_scale
 from hip_lite.seeding import set_seed
@@ -164,6 +164,7 @@ def test_mean_and_stderr_over_seeds():
     assert mean == pytest.approx(0.5) and se == pytest.approx(0.5 / np.sqrt(3))   # sample std 0.5
     mean, se = mean_and_stderr([0.8])
     assert mean == 0.8 and np.isnan(se)
+    assert percent_mean_and_stderr([1.0, 0.0, 0.5]) == pytest.approx((50.0, 50 / np.sqrt(3)))
 
 
 def test_committed_hip_summary_is_in_percent_beside_the_papers_numbers(monkeypatch):

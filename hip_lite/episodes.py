@@ -61,7 +61,7 @@ def run_episode(domain: Domain, env: TabletopEnv, planner: Planner, task, record
                 states.append(env.state())
         obs = frames[-1]
         completed.append(not held_before and bool(env.subgoal_done(plan.subgoal)))
-        reached.update({w: True for w, held in reached.items() if not held and env.subgoal_done(w)})
+        reached.update({w: True for w in reached if not reached[w] and env.subgoal_done(w)})
         if record:
             clips.append(Clip(plan.subgoal, np.stack(frames), np.stack(states).astype(np.float32), plan.video))
     progress = float(np.mean(list(reached.values()))) if reached else 1.0   # nothing left to do at the start

@@ -64,11 +64,14 @@ def save_result(data: dict, name: str, scale: str, *, seeds, tasks, **fields) ->
 
 def load_result(name: str, scale: str = "full") -> dict | None:
     """The `data` of a saved result table, or None when it has not been produced yet."""
-    path = figures_dir(scale) / f"{name}.result.json"
-    return json.loads(path.read_text())["data"] if path.exists() else None
+    return _load_part(name, scale, "data")
 
 
 def load_provenance(name: str, scale: str = "full") -> dict | None:
     """The provenance record of a saved result table, or None when it has not been produced yet."""
+    return _load_part(name, scale, "provenance")
+
+
+def _load_part(name: str, scale: str, part: str) -> dict | None:
     path = figures_dir(scale) / f"{name}.result.json"
-    return json.loads(path.read_text())["provenance"] if path.exists() else None
+    return json.loads(path.read_text())[part] if path.exists() else None

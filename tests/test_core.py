@@ -7,7 +7,7 @@ import torch
 
 from hip_lite.cache import ArtifactCache, artifact_key, source_hash
 from hip_lite.evaluation import mean_and_stderr, percent_mean_and_stderr
-from hip_lite.figures import figures_dir, save_figure, save_result, load_result
+from hip_lite.figures import figures_dir, load_provenance, load_result, save_figure, save_result
 from hip_lite.scales import get_scale
 from hip_lite.seeding import set_seed
 from hip_lite.training import TrainLog, released_run, train_resumable
@@ -95,6 +95,7 @@ def test_figures_go_to_runs_below_full_scale(isolated_outputs):
     assert {"scale", "seeds", "tasks", "commit", "device", "wall_time_s"} <= set(record)
     save_result({"acc": 0.5}, "table", "ci", seeds=[0], tasks=3)
     assert load_result("table", "ci") == {"acc": 0.5}
+    assert load_provenance("table", "ci")["seeds"] == [0] and load_result("nothing", "ci") is None
 
 
 def test_unknown_scale():

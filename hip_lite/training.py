@@ -79,7 +79,8 @@ def released_run(weights: str, identity: Any) -> Callable[[], tuple[dict, TrainL
             state = load_weights(weights, identity)
         except WeightsError:
             return None
-        return state, TrainLog.from_curve(weights_info(weights)["training_curve"])
+        curve = weights_info(weights).get("training_curve")   # the LM was released before curves were kept
+        return state, TrainLog.from_curve(curve) if curve else TrainLog()
     return warm
 
 

@@ -202,3 +202,7 @@ def test_released_weights_of_a_fixed_budget_are_a_finished_run(isolated_outputs,
     assert torch.equal(result.model.weight, trained.weight)
     with pytest.raises(AssertionError, match="the data was loaded"):
         run({"width": 3, "steps": 41})   # another identity: released_run offers nothing, so it trains
+    save_weights("fixed", trained.state_dict(), identity, retrain_command="python -m hip_lite train fixed",
+                 half=False)   # released without its loss curve, as the LM was
+    result = run(identity)
+    assert result.done and result.from_release and result.log.steps == []

@@ -45,6 +45,21 @@ def evaluate(env: str, planner: str, split: str, tasks: int, seed: int = 0, scal
             "results": sorted(rows, key=lambda r: r["task"]), "timing": timer.summary()}
 
 
+def completion_after(reports) -> dict:
+    """How often an executed plan completed its subgoal, by what came before it in its episode: the task's
+    first plan, a plan after a completed one, a plan after a failed one; (completed, plans) each, summed
+    over `evaluate` reports. Notebook 03 measures plans from the states the oracle reaches; this shows
+    what the closed loop's own states do to them."""
+    counts = {"first plan": [0, 0], "after a completed plan": [0, 0], "after a failed plan": [0, 0]}
+    for report in reports:
+        for row in report["results"]:
+            for i, done in enumerate(row["completed"]):
+                key = "first plan" if i == 0 else "after a completed plan" if row["completed"][i - 1] else "after a failed plan"
+                counts[key][0] += int(done)
+                counts[key][1] += 1
+    return {k: tuple(v) for k, v in counts.items()}
+
+
 def mean_and_stderr(values) -> tuple[float, float]:
     """Mean and standard error over seeds (the paper's +-); the error is undefined (nan) for one seed."""
     v = np.asarray(values, dtype=float)

@@ -168,6 +168,15 @@ def test_mean_and_stderr_over_seeds():
     assert percent_mean_and_stderr([1.0, 0.0, 0.5]) == pytest.approx((50.0, 50 / np.sqrt(3)))
 
 
+def test_completion_after_counts_each_plan_by_the_one_before_it():
+    from hip_lite.evaluation import completion_after
+
+    reports = [{"results": [{"completed": [True, False, False, True]}, {"completed": [False]}]},
+               {"results": [{"completed": [True, True]}]}]
+    assert completion_after(reports) == {"first plan": (2, 3), "after a completed plan": (1, 2),
+                                         "after a failed plan": (1, 2)}
+
+
 def test_committed_hip_summary_is_in_percent_beside_the_papers_numbers(monkeypatch):
     from hip_lite import evaluation, figures
 

@@ -53,8 +53,10 @@ def completion_after(reports) -> dict:
     counts = {"first plan": [0, 0], "after a completed plan": [0, 0], "after a failed plan": [0, 0]}
     for report in reports:
         for row in report["results"]:
-            for i, done in enumerate(row["completed"]):
-                key = "first plan" if i == 0 else "after a completed plan" if row["completed"][i - 1] else "after a failed plan"
+            before = [None] + row["completed"][:-1]
+            for done, previous in zip(row["completed"], before):
+                key = ("first plan" if previous is None
+                       else "after a completed plan" if previous else "after a failed plan")
                 counts[key][0] += int(done)
                 counts[key][1] += 1
     return {k: tuple(v) for k, v in counts.items()}

@@ -17,6 +17,9 @@ the text and the first frame.
 """
 from __future__ import annotations
 
+import copy
+import time
+
 import numpy as np
 import torch
 from torch import nn
@@ -78,30 +81,71 @@ class GroundingHead(nn.Module):
         self.heads, self.dim = heads, dim
         self.queries = nn.Parameter(torch.randn(heads, text_dim) * 0.02)      # which words each head reads
         self.to_query = nn.Parameter(torch.randn(heads, text_dim, dim) * text_dim ** -0.5)
-        self.keys = nn.Sequential(nn.Conv2d(latent_channels + 2, width, 3, padding=1), nn.SiLU(),
-                                  nn.Conv2d(width, width, 3, padding=1), nn.SiLU(), nn.Conv2d(width, heads * dim, 1))
+        self.keys = self._keys(latent_channels + 2, width, heads * dim)
         ys, xs = torch.meshgrid(torch.linspace(-1, 1, ROWS), torch.linspace(-1, 1, COLS), indexing="ij")
         self.register_buffer("coords", torch.stack([ys, xs])[None])           # "left of" needs positions
 
+    @staticmethod
+    def _keys(inputs: int, width: int, out: int) -> nn.Module:
+        return nn.Sequential(nn.Conv2d(inputs, width, 3, padding=1), nn.SiLU(),
+                             nn.Conv2d(width, width, 3, padding=1), nn.SiLU(), nn.Conv2d(width, out, 1))
+
     def logits(self, first: torch.Tensor, text: torch.Tensor, text_mask: torch.Tensor) -> torch.Tensor:
         """(B, heads, 192) cell scores; `first` is the standardised first-frame canvas (B, C, 40, 16)."""
-        B = len(first)
-        scene = torch.cat([first[:, :, :ROWS], self.coords.expand(B, -1, -1, -1)], 1)
+        scene = torch.cat([first[:, :, :ROWS], self.coords.expand(len(first), -1, -1, -1)], 1)
+        return self._match(self.keys(scene), text, text_mask)
+
+    def _match(self, keys: torch.Tensor, text: torch.Tensor, text_mask: torch.Tensor) -> torch.Tensor:
+        """Each head's text query against the keys (B, heads * dim, 12, 16) of every cell."""
+        B = len(keys)
         words = torch.einsum("hd,btd->bht", self.queries, text).masked_fill(~text_mask[:, None], -1e9).softmax(-1)
         query = torch.einsum("bht,btd,hde->bhe", words, text, self.to_query)
-        keys = self.keys(scene).view(B, self.heads, self.dim, ROWS * COLS)
+        keys = keys.view(B, self.heads, self.dim, ROWS * COLS)
         return torch.einsum("bhe,bhep->bhp", query, keys) / self.dim ** 0.5
 
-    def channels(self, first: torch.Tensor, text: torch.Tensor, text_mask: torch.Tensor) -> torch.Tensor:
+    def channels(self, first: torch.Tensor, text: torch.Tensor, text_mask: torch.Tensor,
+                 logits: torch.Tensor | None = None) -> torch.Tensor:
         """(B, heads, 40, 16): each map (peak 1) on z^T's rows, its x-marginal on z^H's (tiled over time),
         its y-marginal on z^W's columns (tiled over time). Zero for the null text (a single token; every
-        subgoal has several), so the unconditional noise of classifier-free guidance sees no map."""
-        a = self.logits(first, text, text_mask).softmax(-1).view(len(first), self.heads, ROWS, COLS)
+        subgoal has several), so the unconditional noise of classifier-free guidance sees no map. `logits`
+        given (B, heads, 192): the maps of those scores instead of this head's (`PixelGroundingHead`)."""
+        logits = self.logits(first, text, text_mask) if logits is None else logits
+        a = logits.softmax(-1).view(len(first), self.heads, ROWS, COLS)
         T = FRAMES_PER_SUBGOAL
         along_x = _peak_one(a.sum(2, keepdim=True)).expand(-1, -1, T, -1)
         along_y = _peak_one(a.sum(3, keepdim=True)).expand(-1, -1, -1, T)
         has_text = (text_mask.sum(1) > 1).float()[:, None, None, None]
         return has_text * torch.cat([_peak_one(a), along_x, along_y], dim=2)
+
+
+class PixelGroundingHead(GroundingHead):
+    """The pick and place heads again, reading the first frame's pixels (48 x 64) instead of its z^T
+    latent; two stride-2 convolutions bring the keys to z^T's 12 x 16 cells. Fitted alone after the video
+    model (`grounding_refit`) on more demonstrations than the video model trained on, it finds more of
+    other tasks' pick cells than the video model's own head, whose maps it replaces for the supervised
+    heads (the free ones stay the video model's)."""
+
+    def __init__(self, text_dim: int, dim: int = 32, width: int = 64):
+        super().__init__(1, text_dim, len(TARGETS), dim, width)
+        ys, xs = torch.meshgrid(torch.linspace(-1, 1, 48), torch.linspace(-1, 1, 64), indexing="ij")
+        self.register_buffer("pixel_coords", torch.stack([ys, xs])[None])
+
+    @staticmethod
+    def _keys(inputs: int, width: int, out: int) -> nn.Module:
+        return nn.Sequential(nn.Conv2d(5, 32, 3, padding=1), nn.SiLU(),                 # RGB + (y, x)
+                             nn.Conv2d(32, width, 3, stride=2, padding=1), nn.SiLU(),       # 24 x 32
+                             nn.Conv2d(width, width, 3, stride=2, padding=1), nn.SiLU(),    # 12 x 16
+                             nn.Conv2d(width, width, 3, padding=1), nn.SiLU(), nn.Conv2d(width, out, 1))
+
+    def logits(self, frames: torch.Tensor, text: torch.Tensor, text_mask: torch.Tensor) -> torch.Tensor:
+        """(B, 2, 192) cell scores; `frames` are first frames as `frame_pixels` gives them (B, 3, 48, 64)."""
+        scene = torch.cat([frames, self.pixel_coords.expand(len(frames), -1, -1, -1)], 1)
+        return self._match(self.keys(scene), text, text_mask)
+
+
+def frame_pixels(frames: np.ndarray) -> torch.Tensor:
+    """uint8 frames (B, H, W, 3) -> (B, 3, H, W) floats in [-1, 1], as `PixelGroundingHead` reads them."""
+    return torch.from_numpy(np.ascontiguousarray(frames)).permute(0, 3, 1, 2).float() / 127.5 - 1
 
 
 def _peak_one(maps: torch.Tensor) -> torch.Tensor:
@@ -132,11 +176,47 @@ def pretrain(head: GroundingHead, first, text, text_mask, cells: torch.Tensor, s
         optimizer.step()
 
 
+def fit_early_stopped(head: GroundingHead, train: tuple, val: tuple, steps: int = 8000, lr: float = 1e-3,
+                      batch: int = 64, check_every: int = 250, seed: int = 0, log=None) -> list[dict]:
+    """Fit the head alone on `train` = (first, text, text_mask, cells) and keep the weights that find the
+    most pick and place cells of `val` (exact, summed): trained jointly with the video model, the head
+    memorises its 1,000 tasks' clips (1.00 of them exact) and finds 0.6-0.7 of other tasks' cells. Returns
+    the validation curve [{step, pick_exact, place_exact, ...}]; each step's loss goes to `log` (a
+    `training.TrainLog`) if given."""
+    optimizer = torch.optim.Adam(head.requires_grad_(True).parameters(), lr)   # an EMA copy comes frozen
+    rng = np.random.default_rng([seed, 11])
+    first, text, mask, cells = train
+    best, best_state, curve, began = -1.0, copy.deepcopy(head.state_dict()), [], time.time()
+    for step in range(1, steps + 1):
+        idx = torch.from_numpy(rng.integers(0, len(first), batch))
+        loss = grounding_loss(head, first[idx], text[idx], mask[idx], cells[idx])
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        if log is not None:
+            log.append(step - 1, loss.item(), time.time() - began)
+        if step % check_every == 0 or step == steps:
+            scores = {"step": step, **cell_accuracy(head, *val)}
+            curve.append(scores)
+            if scores["pick_exact"] + scores["place_exact"] > best:
+                best, best_state = scores["pick_exact"] + scores["place_exact"], copy.deepcopy(head.state_dict())
+    head.load_state_dict(best_state)
+    head.requires_grad_(False)
+    return curve
+
+
 @torch.no_grad()
 def cell_accuracy(head: GroundingHead, first, text, text_mask, cells: torch.Tensor) -> dict:
-    """Per target: the fraction of clips whose most likely cell is the labelled one (`exact`) or one of
-    its 8 neighbours (`near`: the block spans ~1-2 cells). Chance is 1/192 and ~9/192."""
-    predicted = head.logits(first, text, text_mask)[:, :len(TARGETS)].argmax(-1)
+    """`cells_found` by `head` on clips (its input `first`: latent canvases or, for `PixelGroundingHead`,
+    pixels)."""
+    return cells_found(head.logits(first, text, text_mask), cells)
+
+
+def cells_found(logits: torch.Tensor, cells: torch.Tensor) -> dict:
+    """Per target: the fraction of clips whose most likely cell (of `logits`, B x heads x 192) is the
+    labelled one (`exact`) or one of its 8 neighbours (`near`: the block spans ~1-2 cells). Chance is
+    1/192 and ~9/192."""
+    predicted = logits[:, :len(TARGETS)].argmax(-1)
     distance = torch.maximum((predicted // COLS - cells // COLS).abs(), (predicted % COLS - cells % COLS).abs())
     out = {}
     for j, target in enumerate(TARGETS):

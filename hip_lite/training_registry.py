@@ -65,6 +65,23 @@ def _video_diffusion(env: str, scale: str, minutes: float | None, workers: int, 
     return result
 
 
+def _grounding_refit(env: str, scale: str, minutes: float | None, workers: int, release: bool) -> TrainResult:
+    """The pick and place head refit alone after the video model (at ci scale on a few tasks, not released)."""
+    from hip_lite import grounding_refit as gr
+
+    _, lm = _frozen_video_inputs(env, scale)
+    cfg = gr.refit_config(env, scale)
+    result = gr.refit(lm, cfg)
+    if release and get_scale(scale).name == "full":
+        gr.release(result, lm, cfg)
+    found = result["after"]
+    print(f"validation cells found (exact) by the refit head: pick {found['pick_exact']:.3f}, "
+          f"place {found['place_exact']:.3f} ({result['clips']:,} training clips, {result['seconds']:.0f} s)")
+    head = gr.PixelGroundingHead(lm.cfg.dim)
+    head.load_state_dict(result["state"])
+    return TrainResult(head, result["log"], True)
+
+
 def _trajectory_classifier(env: str, scale: str, minutes: float | None, workers: int, release: bool) -> TrainResult:
     from hip_lite import trajectory_classifier as tc
 
@@ -82,6 +99,7 @@ TRAINABLE = {
     "inverse-dynamics-vit": _inverse_dynamics("vit"),
     "video-autoencoder": _video_autoencoder,             # train before the two below: they read its latents
     "video-diffusion": _video_diffusion,
+    "grounding-refit": _grounding_refit,                 # pick / place maps refit alone on more demonstrations
     "trajectory-classifier": _trajectory_classifier,
 }
 

@@ -170,12 +170,13 @@ class NoiseModel(nn.Module):
         mask[:, 0] = True
         return tokens, mask
 
-    def forward(self, z_k, k, first, text, text_mask):
-        """v-prediction for noisy latents z_k (B,C,40,16) at steps k given the first-frame latent and text."""
+    def forward(self, z_k, k, first, text, text_mask, grounding_logits=None):
+        """v-prediction for noisy latents z_k (B,C,40,16) at steps k given the first-frame latent and text;
+        `grounding_logits` (B, heads, 192): the maps to read instead of this network's head's."""
         emb = self.time(timestep_embedding(k, self.width))
         inputs = [z_k, first]
         if self.grounding is not None:
-            inputs.append(self.grounding.channels(first, text, text_mask))
+            inputs.append(self.grounding.channels(first, text, text_mask, grounding_logits))
         h1 = self.down1(self.inp(torch.cat(inputs, dim=1)), emb)                 # 40 x 16
         h2 = self.attn2(self.down2(F.avg_pool2d(h1, 2), emb), text, text_mask)      # 20 x 8
         h3 = self.attn3(self.down3(F.avg_pool2d(h2, 2), emb), text, text_mask)      # 10 x 4
@@ -187,9 +188,9 @@ class NoiseModel(nn.Module):
         return self.out(self.up1(torch.cat([h, h1], 1), emb))
 
 
-def _weighted_errors(net: "NoiseModel", z0, first, text, text_mask, k, noise) -> torch.Tensor:
+def _weighted_errors(net: "NoiseModel", z0, first, text, text_mask, k, noise, grounding_logits=None) -> torch.Tensor:
     """Per-sample min-SNR-weighted v-prediction error: the training loss before the batch mean."""
-    v = net(diffusion.q_sample(z0, k, noise), k, first, text, text_mask)
+    v = net(diffusion.q_sample(z0, k, noise), k, first, text, text_mask, grounding_logits)
     return diffusion.min_snr_weight(k) * ((v - diffusion.v_target(z0, k, noise)) ** 2).mean(dim=(1, 2, 3))
 
 
@@ -242,20 +243,22 @@ class VideoDiffusion(nn.Module):
         return _weighted_errors(self.net, z0, first, text, text_mask, k, noise).mean()
 
     @torch.no_grad()
-    def denoising_errors(self, z0, first, text, text_mask, k, noise) -> torch.Tensor:
+    def denoising_errors(self, z0, first, text, text_mask, k, noise, grounding_logits=None) -> torch.Tensor:
         """Per-sample weighted v-prediction error of the EMA network at the given (k, noise), text kept:
         a Monte-Carlo estimate of the negative ELBO up to weights and constants, for comparing how
         well different texts explain the same video (appendix E.1's likelihood comparator)."""
-        return _weighted_errors(self.ema, z0, first, text, text_mask, k, noise)
+        return _weighted_errors(self.ema, z0, first, text, text_mask, k, noise, grounding_logits)
 
-    def denoiser(self, first, text, text_mask) -> diffusion.Denoiser:
-        """(eps_uncond, eps_cond) from the EMA network, both in one batched call."""
+    def denoiser(self, first, text, text_mask, grounding_logits=None) -> diffusion.Denoiser:
+        """(eps_uncond, eps_cond) from the EMA network, both in one batched call (the unconditional half
+        sees no maps, whatever `grounding_logits` says: `GroundingHead.channels`)."""
         B = len(first)
         null, null_mask = self.ema.null_tokens(B)
+        logits = None if grounding_logits is None else torch.cat([grounding_logits, grounding_logits])
 
         def denoise(z_k, k):
             v = self.ema(torch.cat([z_k, z_k]), torch.cat([k, k]), torch.cat([first, first]),
-                         torch.cat([null, text]), torch.cat([null_mask, text_mask]))
+                         torch.cat([null, text]), torch.cat([null_mask, text_mask]), logits)
             eps = diffusion.eps_from_v(torch.cat([z_k, z_k]), torch.cat([k, k]), v)
             return eps[:B], eps[B:]
         return denoise

@@ -19,7 +19,8 @@ import torch
 from hip_lite import diffusion
 from hip_lite.datasets import load_dataset
 from hip_lite.envs import get_domain
-from hip_lite.grounding import COLS, PIXELS_PER_CELL, ROWS, cell_accuracy, dataset_cells, suction_tips
+from hip_lite.grounding import (COLS, PIXELS_PER_CELL, ROWS, PixelGroundingHead, cells_found, dataset_cells,
+                                frame_pixels, suction_tips)
 from hip_lite.oracle import oracle_states
 from hip_lite.robot import actions_from_states
 from hip_lite.scales import FRAMES_PER_SUBGOAL
@@ -31,20 +32,23 @@ from hip_lite.video_diffusion import SubgoalTokens, VideoDiffusion
 class VideoPlanner:
     def __init__(self, autoencoder: TriplaneAutoencoder, model: VideoDiffusion, tokens: SubgoalTokens,
                  classifier: TrajectoryClassifier | None = None, omega: float = 4.0, omega_prime: float = 1.0,
-                 steps: int = 25):
+                 steps: int = 25, pick_place_head: PixelGroundingHead | None = None):
         self.autoencoder, self.model, self.tokens, self.classifier = autoencoder, model, tokens, classifier
         self.omega, self.omega_prime, self.steps = omega, omega_prime, steps
+        self.pick_place_head = pick_place_head   # where the model's own head's pick / place maps are replaced
 
     @classmethod
     def released(cls, env: str, **kwargs) -> "VideoPlanner":
-        """The released full-scale models for `env`."""
-        from hip_lite import language, trajectory_classifier, video_autoencoder, video_diffusion
+        """The released full-scale models for `env`, with the refit pick and place head where one is
+        released (`grounding_refit`)."""
+        from hip_lite import grounding_refit, language, trajectory_classifier, video_autoencoder, video_diffusion
 
         lm = language.load_released()
         autoencoder = video_autoencoder.load_released(env)
         model = video_diffusion.load_released(env, autoencoder, lm)
         classifier = trajectory_classifier.load_released(env, autoencoder)
-        return cls(autoencoder, model, SubgoalTokens(lm), classifier, **kwargs)
+        return cls(autoencoder, model, SubgoalTokens(lm), classifier,
+                   pick_place_head=grounding_refit.load_released(env, lm), **kwargs)
 
     def sample_latents(self, observations: np.ndarray, subgoals: list[str], seed: int = 0,
                        omega: float | None = None, omega_prime: float | None = None,
@@ -54,15 +58,29 @@ class VideoPlanner:
         omega_prime = self.omega_prime if omega_prime is None else omega_prime
         first, text, mask = self.conditioning(observations, subgoals)
         log_prob = None if self.classifier is None else self.classifier.log_prob
-        return diffusion.ddim_sample(self.model.denoiser(first, text, mask), tuple(first.shape), steps or self.steps,
+        denoise = self.model.denoiser(first, text, mask, self.grounding_logits(observations, first, text, mask))
+        return diffusion.ddim_sample(denoise, tuple(first.shape), steps or self.steps,
                                      omega, log_prob, omega_prime, torch.Generator().manual_seed(seed))
 
     @torch.no_grad()
+    def grounding_logits(self, observations: np.ndarray, first, text, mask) -> torch.Tensor | None:
+        """(B, heads, 192) cell scores of the maps the noise model reads: its own head's, with the pick and
+        place heads' replaced by `pick_place_head`'s where there is one; None for a model without maps."""
+        if self.model.ema.grounding is None:
+            return None
+        own = self.model.ema.grounding.logits(first, text, mask)
+        if self.pick_place_head is None:
+            return own
+        refit = self.pick_place_head.logits(frame_pixels(observations), text, mask)
+        return torch.cat([refit, own[:, refit.shape[1]:]], 1)
+
+    @torch.no_grad()
     def grounding_maps(self, observations: np.ndarray, subgoals: list[str]) -> torch.Tensor:
-        """(B, heads, 12, 16) where the video model's grounding head looks for each subgoal's pick
-        (head 0) and place (head 1) in the observation (grounding.py); softmax over the cells."""
+        """(B, heads, 12, 16) where the grounding heads look for each subgoal's pick (head 0) and place
+        (head 1) in the observation (grounding.py); softmax over the cells."""
         first, text, mask = self.conditioning(observations, subgoals)
-        return self.model.ema.grounding.logits(first, text, mask).softmax(-1).view(len(first), -1, ROWS, COLS)
+        logits = self.grounding_logits(observations, first, text, mask)
+        return logits.softmax(-1).view(len(first), -1, ROWS, COLS)
 
     def conditioning(self, observations: np.ndarray, subgoals: list[str]):
         """What the noise model is conditioned on: the standardised first-frame canvas, word states, mask."""
@@ -83,9 +101,9 @@ class BestOfK:
 
     The paper's appendix E.3 refines the same way (30 samples, the one whose actions are most likely
     under a latent inverse model, as good as g_psi's gradient); our score asks instead whether the arm
-    goes where the video model's own grounding head says the named block and its target are. The
-    sampler draws the arm only roughly where its maps point (notebook 03), so among several samples one
-    usually lands closer. Same `plan` interface as `VideoPlanner`; costs `candidates` times the sampling.
+    goes where the planner's grounding maps (`VideoPlanner.grounding_maps`) say the named block and its
+    target are. The sampler draws the arm only roughly where its maps point (notebook 03), so among
+    several samples one usually lands closer. Same `plan` interface as `VideoPlanner`; costs `candidates` times the sampling.
     """
 
     def __init__(self, planner: VideoPlanner, inverse_dynamics, env_name: str, candidates: int = 8):
@@ -150,8 +168,9 @@ def elbo_choice(planner: VideoPlanner, videos: np.ndarray, candidates: list[list
         k = torch.from_numpy(rng.integers(0, diffusion.K, draws)).repeat(len(cands))
         noise = torch.from_numpy(rng.standard_normal((draws, *z0.shape[1:])).astype(np.float32)).repeat(len(cands), 1, 1, 1)
         text, mask = planner.tokens([c for c in cands for _ in range(draws)])
-        errors = model.denoising_errors(z0[i:i + 1].expand(n, -1, -1, -1), first[i:i + 1].expand(n, -1, -1, -1),
-                                        text, mask, k, noise)
+        firsts = first[i:i + 1].expand(n, -1, -1, -1)
+        logits = planner.grounding_logits(np.repeat(videos[i:i + 1, 0], n, 0), firsts, text, mask)
+        errors = model.denoising_errors(z0[i:i + 1].expand(n, -1, -1, -1), firsts, text, mask, k, noise, logits)
         choices.append(int(errors.view(len(cands), draws).mean(1).argmin()))
     return np.array(choices)
 
@@ -245,12 +264,12 @@ def kinematics(env_name: str):
 
 def grounding_accuracy(planner: VideoPlanner, env_name: str, n_tasks: int, seed: int = 0,
                        split: str = "unseen") -> dict:
-    """How often the video model's grounding head finds the demonstration's pick and place cell (or a
-    neighbour: `near`) in the first frames of `n_tasks` tasks' oracle clips (grounding.cell_accuracy)."""
+    """How often the planner's grounding maps (`grounding_logits`) find the demonstration's pick and place
+    cell (or a neighbour: `near`) in the first frames of `n_tasks` tasks' oracle clips (grounding.cells_found)."""
     data = load_dataset(env_name, n_tasks, seed, split=split)
     first, text, mask = planner.conditioning(data.frames[:, 0], data.subgoals)
-    cells = dataset_cells(env_name, n_tasks, seed, split)
-    return {**cell_accuracy(planner.model.ema.grounding, first, text, mask, cells), "clips": len(data)}
+    logits = planner.grounding_logits(data.frames[:, 0], first, text, mask)
+    return {**cells_found(logits, dataset_cells(env_name, n_tasks, seed, split)), "clips": len(data)}
 
 
 def grasp_errors(env_name: str, cases: list[SubgoalCase], plans: np.ndarray, inverse_dynamics,

@@ -52,29 +52,29 @@ def test_maps_have_the_canvas_layout_and_vanish_for_the_null_text():
     assert maps[1].abs().max() == 0
 
 
+def _named_feature_scenes(n, seed):
+    """Scenes with four features at random cells and a text naming one (pick and place: that cell)."""
+    rng = np.random.default_rng(seed)
+    first, text = torch.zeros(n, 4, 40, 16), torch.zeros(n, 12, 4)
+    cells = torch.zeros(n, 2, dtype=torch.long)
+    for i in range(n):
+        where = rng.choice(192, 4, replace=False)
+        for feature, cell in enumerate(where):
+            first[i, feature, cell // 16, cell % 16] = 3.0
+        named = rng.integers(4)
+        text[i, :2, named] = 1.0
+        cells[i] = int(where[named])
+    return first, text, torch.ones(n, 12, dtype=torch.bool), cells
+
+
 def test_the_head_learns_to_find_the_named_feature():
-    """Scenes with four features at random cells, a text naming one: the head must point at it."""
     torch.manual_seed(0)
-    rng = np.random.default_rng(0)
-
-    def batch(n):
-        first, text = torch.zeros(n, 4, 40, 16), torch.zeros(n, 12, 4)
-        cells = torch.zeros(n, 2, dtype=torch.long)
-        for i in range(n):
-            where = rng.choice(192, 4, replace=False)
-            for feature, cell in enumerate(where):
-                first[i, feature, cell // 16, cell % 16] = 3.0
-            named = rng.integers(4)
-            text[i, :2, named] = 1.0
-            cells[i] = int(where[named])
-        return first, text, torch.ones(n, 12, dtype=torch.bool), cells
-
     head = grounding.GroundingHead(latent_channels=4, text_dim=4, heads=2, dim=16, width=32)
     opt = torch.optim.Adam(head.parameters(), 3e-3)
-    test = batch(200)
+    test = _named_feature_scenes(200, 0)
     before = grounding.cell_accuracy(head, *test)["pick_exact"]
-    for _ in range(300):
-        loss = grounding.grounding_loss(head, *batch(32))
+    for step in range(300):
+        loss = grounding.grounding_loss(head, *_named_feature_scenes(32, 1000 + step))
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -144,3 +144,60 @@ def test_released_snapshots_stand_in_for_a_lost_training_cache(isolated_outputs)
     for step in (100, 200):       # the same weights, to fp16 rounding
         assert torch.allclose(fresh[step].ema.inp.weight, cached[step].ema.inp.weight, atol=1e-3)
     assert not torch.allclose(fresh[100].ema.inp.weight, fresh[200].ema.inp.weight)
+
+
+def test_early_stopping_keeps_the_weights_that_found_the_most_validation_cells():
+    torch.manual_seed(0)
+    head = grounding.GroundingHead(latent_channels=4, text_dim=4, heads=2, dim=16, width=32).requires_grad_(False)
+    train, val = _named_feature_scenes(64, 1), _named_feature_scenes(100, 2)
+    log = TrainLog()
+    curve = grounding.fit_early_stopped(head, train, val, steps=300, lr=3e-3, batch=32, check_every=50, log=log)
+    assert [c["step"] for c in curve] == [50, 100, 150, 200, 250, 300] and log.steps_done == 300
+    kept = grounding.cell_accuracy(head, *val)
+    best = max(curve, key=lambda c: c["pick_exact"] + c["place_exact"])
+    assert kept["pick_exact"] + kept["place_exact"] == best["pick_exact"] + best["place_exact"] > 0.5
+    assert not any(p.requires_grad for p in head.parameters())     # handed back frozen, as it came
+
+
+def test_given_maps_reach_the_noise_model_in_place_of_its_heads():
+    """The noise model reads the logits it is given exactly as its own head's (same output for the same
+    scores), and different scores change its prediction."""
+    torch.manual_seed(0)
+    model = VideoDiffusion(DiffusionConfig(width=16, heads=2, grounding_heads=3), latent_channels=4, text_dim=8)
+    for p in model.ema.parameters():
+        torch.nn.init.normal_(p, std=0.05)
+    z, first, text = torch.randn(2, 4, 40, 16), torch.randn(2, 4, 40, 16), torch.randn(2, 12, 8)
+    mask, k = torch.ones(2, 12, dtype=torch.bool), torch.tensor([5, 700])
+    own = model.ema.grounding.logits(first, text, mask)
+    plain = model.ema(z, k, first, text, mask)
+    assert torch.allclose(model.ema(z, k, first, text, mask, own), plain)
+    assert not torch.allclose(model.ema(z, k, first, text, mask, own.roll(17, -1)), plain)
+
+
+def test_the_released_planner_reads_the_refit_pick_and_place_maps():
+    """Paint-block's released planner takes its pick and place maps from the refit pixel head and the
+    free ones from the video model's head; kitchen-tasks has no refit and keeps its own."""
+    from hip_lite import grounding_refit
+    from hip_lite import visual_planning as vp
+
+    planner = vp.VideoPlanner.released("paint-block")
+    assert isinstance(planner.pick_place_head, grounding.PixelGroundingHead)
+    domain = get_domain("paint-block")
+    with domain.make_env() as env:
+        observation = env.reset(domain.sample_tasks("unseen", 1, 0)[0])
+        subgoal = env.next_subgoal()
+    first, text, mask = planner.conditioning(observation[None], [subgoal])
+    logits = planner.grounding_logits(observation[None], first, text, mask)
+    refit = planner.pick_place_head.logits(grounding.frame_pixels(observation[None]), text, mask)
+    assert torch.equal(logits[:, :2], refit)
+    assert torch.equal(logits[:, 2:], planner.model.ema.grounding.logits(first, text, mask)[:, 2:])
+    assert grounding_refit.load_released("kitchen-tasks", planner.tokens.lm) is None
+
+
+def test_the_refit_runs_at_ci_scale(tmp_path, monkeypatch, capsys):
+    from hip_lite.training_registry import train_model
+
+    monkeypatch.setenv("HIP_LITE_CACHE", str(tmp_path))     # the released weights it starts from stay in view
+    result = train_model("grounding-refit", "paint-block", "ci")
+    assert result.done and result.log.steps_done == 100
+    assert "validation cells found (exact), own head -> refit: pick" in capsys.readouterr().out

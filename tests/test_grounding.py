@@ -200,4 +200,5 @@ def test_the_refit_runs_at_ci_scale(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("HIP_LITE_CACHE", str(tmp_path))     # the released weights it starts from stay in view
     result = train_model("grounding-refit", "paint-block", "ci")
     assert result.done and result.log.steps_done == 100
-    assert "validation cells found (exact), own head -> refit: pick" in capsys.readouterr().out
+    assert result.log.smoothed()[-1] < result.log.smoothed()[0]            # the cross-entropy fell
+    assert "validation cells found (exact) by the refit head: pick" in capsys.readouterr().out

@@ -103,7 +103,8 @@ class BestOfK:
     under a latent inverse model, as good as g_psi's gradient); our score asks instead whether the arm
     goes where the planner's grounding maps (`VideoPlanner.grounding_maps`) say the named block and its
     target are. The sampler draws the arm only roughly where its maps point (notebook 03), so among
-    several samples one usually lands closer. Same `plan` interface as `VideoPlanner`; costs `candidates` times the sampling.
+    several samples one usually lands closer. Same `plan` interface as `VideoPlanner`; costs
+    `candidates` times the sampling.
     """
 
     def __init__(self, planner: VideoPlanner, inverse_dynamics, env_name: str, candidates: int = 8):

@@ -126,13 +126,13 @@ class PixelGroundingHead(GroundingHead):
     heads (the free ones stay the video model's)."""
 
     def __init__(self, text_dim: int, dim: int = 32, width: int = 64):
-        super().__init__(1, text_dim, len(TARGETS), dim, width)
+        super().__init__(3, text_dim, len(TARGETS), dim, width)     # RGB in place of latent channels
         ys, xs = torch.meshgrid(torch.linspace(-1, 1, 48), torch.linspace(-1, 1, 64), indexing="ij")
         self.register_buffer("pixel_coords", torch.stack([ys, xs])[None])
 
     @staticmethod
     def _keys(inputs: int, width: int, out: int) -> nn.Module:
-        return nn.Sequential(nn.Conv2d(5, 32, 3, padding=1), nn.SiLU(),                 # RGB + (y, x)
+        return nn.Sequential(nn.Conv2d(inputs, 32, 3, padding=1), nn.SiLU(),            # RGB + (y, x)
                              nn.Conv2d(32, width, 3, stride=2, padding=1), nn.SiLU(),       # 24 x 32
                              nn.Conv2d(width, width, 3, stride=2, padding=1), nn.SiLU(),    # 12 x 16
                              nn.Conv2d(width, width, 3, padding=1), nn.SiLU(), nn.Conv2d(width, out, 1))

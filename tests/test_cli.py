@@ -70,7 +70,7 @@ def test_readme_and_ci_run_the_same_test_command():
 
 def test_per_domain_notebooks_run_once_per_domain_at_full_scale():
     from hip_lite.envs import DOMAINS
-    from hip_lite.notebook_runner import NOTEBOOK_DIR, PER_DOMAIN, list_notebooks, notebook_runs
+    from hip_lite.report.notebook_runner import NOTEBOOK_DIR, PER_DOMAIN, list_notebooks, notebook_runs
 
     for stem in PER_DOMAIN:
         book = NOTEBOOK_DIR / f"{stem}.ipynb"

@@ -5,13 +5,13 @@ import numpy as np
 import pytest
 import torch
 
-from hip_lite.cache import ArtifactCache, artifact_key, source_hash
-from hip_lite.evaluation import mean_and_stderr, percent_mean_and_stderr
-from hip_lite.figures import figures_dir, load_provenance, load_result, save_figure, save_result
-from hip_lite.scales import get_scale
-from hip_lite.seeding import set_seed
-from hip_lite.training import TrainLog, released_run, train_resumable
-from hip_lite.weights import WeightsError, load_weights, save_weights, weights_info
+from hip_lite.core.cache import ArtifactCache, artifact_key, source_hash
+from hip_lite.planners.evaluation import mean_and_stderr, percent_mean_and_stderr
+from hip_lite.core.figures import figures_dir, load_provenance, load_result, save_figure, save_result
+from hip_lite.core.scales import get_scale
+from hip_lite.core.seeding import set_seed
+from hip_lite.core.training import TrainLog, released_run, train_resumable
+from hip_lite.core.weights import WeightsError, load_weights, save_weights, weights_info
 
 
 def test_cache_builds_once_then_reuses(tmp_path):
@@ -55,7 +55,7 @@ def test_cache_location_follows_the_environment(isolated_outputs):
 def test_artifact_key_and_source_hash_are_stable():
     assert artifact_key("a", {"x": 1, "y": 2}, "c") == artifact_key("a", {"y": 2, "x": 1}, "c")
     assert artifact_key("a", {"x": 1}, "c") != artifact_key("a", {"x": 2}, "c")
-    assert source_hash("robot.py") == source_hash("robot.py") != source_hash("camera.py")
+    assert source_hash("envs/robot.py") == source_hash("envs/robot.py") != source_hash("envs/camera.py")
 
 
 def test_weights_round_trip_and_verification(isolated_outputs):
@@ -169,7 +169,7 @@ def test_mean_and_stderr_over_seeds():
 
 
 def test_completion_after_counts_each_plan_by_the_one_before_it():
-    from hip_lite.evaluation import completion_after
+    from hip_lite.planners.evaluation import completion_after
 
     reports = [{"results": [{"completed": [True, False, False, True]}, {"completed": [False]}]},
                {"results": [{"completed": [True, True]}]}]
@@ -178,7 +178,8 @@ def test_completion_after_counts_each_plan_by_the_one_before_it():
 
 
 def test_committed_hip_summary_is_in_percent_beside_the_papers_numbers(monkeypatch):
-    from hip_lite import evaluation, figures
+    from hip_lite.planners import evaluation
+    from hip_lite.core import figures
 
     result = {"success": {"hip": {"seen": [0.9, 1.0, 0.8], "unseen": [0.5, 0.5, 0.5]},
                           "hip-no-refinement": {"unseen": [0.1, 0.2, 0.3]}}, "failure_causes": {}}

@@ -1,8 +1,8 @@
 import numpy as np
 
-from hip_lite.cache import ArtifactCache
-from hip_lite.datasets import load_dataset
-from hip_lite.robot import actions_from_states
+from hip_lite.core.cache import ArtifactCache
+from hip_lite.envs.datasets import load_dataset
+from hip_lite.envs.robot import actions_from_states
 
 
 def test_oracle_dataset_views_and_labels(tmp_path, paint_block):

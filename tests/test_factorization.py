@@ -100,7 +100,7 @@ def test_overview_figure_draws():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from hip_lite.diagrams import hip_overview_figure
+    from hip_lite.report.diagrams import hip_overview_figure
 
     fig = hip_overview_figure()
     texts = " ".join(t.get_text() for t in fig.axes[0].texts)

@@ -3,16 +3,17 @@ the released snapshots of its training run."""
 import numpy as np
 import torch
 
-from hip_lite import grounding, video_diffusion
+from hip_lite.visual import grounding
+from hip_lite.visual import video_diffusion
 from hip_lite.envs import get_domain
-from hip_lite.oracle import oracle_states
-from hip_lite.scales import FRAMES_PER_SUBGOAL
+from hip_lite.envs.oracle import oracle_states
+from hip_lite.core.scales import FRAMES_PER_SUBGOAL
 from dataclasses import replace
 from types import SimpleNamespace
 
-from hip_lite.cache import ArtifactCache
-from hip_lite.training import TrainLog
-from hip_lite.video_diffusion import (CODE_VERSION, DiffusionConfig, VideoDiffusion, _grown_from_ungrounded, _identity, grow,
+from hip_lite.core.cache import ArtifactCache
+from hip_lite.core.training import TrainLog
+from hip_lite.visual.video_diffusion import (CODE_VERSION, DiffusionConfig, VideoDiffusion, _grown_from_ungrounded, _identity, grow,
                                       release_snapshots, snapshots)
 
 
@@ -177,8 +178,8 @@ def test_given_maps_reach_the_noise_model_in_place_of_its_heads():
 def test_the_released_planner_reads_the_refit_pick_and_place_maps():
     """Paint-block's released planner takes its pick and place maps from the refit pixel head and the
     free ones from the video model's head; kitchen-tasks has no refit and keeps its own."""
-    from hip_lite import grounding_refit
-    from hip_lite import visual_planning as vp
+    from hip_lite.visual import grounding_refit
+    from hip_lite.visual import video_planner as vp
 
     planner = vp.VideoPlanner.released("paint-block")
     assert isinstance(planner.pick_place_head, grounding.PixelGroundingHead)
@@ -195,7 +196,7 @@ def test_the_released_planner_reads_the_refit_pick_and_place_maps():
 
 
 def test_the_refit_runs_at_ci_scale(tmp_path, monkeypatch, capsys):
-    from hip_lite.training_registry import train_model
+    from hip_lite.models import train_model
 
     monkeypatch.setenv("HIP_LITE_CACHE", str(tmp_path))     # the released weights it starts from stay in view
     result = train_model("grounding-refit", "paint-block", "ci")

@@ -1,7 +1,7 @@
 """HiP end to end with the released paint-block models: the planners run and time every component."""
 import pytest
 
-from hip_lite.evaluation import evaluate
+from hip_lite.planners.evaluation import evaluate
 from hip_lite.planners import HiPPlanner
 
 
@@ -26,8 +26,8 @@ def test_best_of_8_plans_one_subgoal_from_eight_samples():
     import numpy as np
     from hip_lite.envs import get_domain
     from hip_lite.planners import make_planner
-    from hip_lite.timing import Timer
-    from hip_lite.visual_planning import BestOfK
+    from hip_lite.core.timing import Timer
+    from hip_lite.visual.video_planner import BestOfK
 
     planner = make_planner("hip-best-of-8", "paint-block")
     assert isinstance(planner.video, BestOfK) and planner.video.candidates == 8

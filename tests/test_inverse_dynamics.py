@@ -2,14 +2,14 @@ import numpy as np
 import pytest
 import torch
 
-from hip_lite.cache import ArtifactCache
-from hip_lite.encoders import EncoderConfig, make_encoder
-from hip_lite.inverse_dynamics import (InverseDynamics, inverse_dynamics_config, state_errors,
+from hip_lite.core.cache import ArtifactCache
+from hip_lite.action.encoders import EncoderConfig, make_encoder
+from hip_lite.action.inverse_dynamics import (InverseDynamics, inverse_dynamics_config, state_errors,
                                        train_inverse_dynamics)
-from hip_lite.oracle import oracle_states
+from hip_lite.envs.oracle import oracle_states
 from hip_lite.planners import make_planner
-from hip_lite.robot import actions_from_states
-from hip_lite.weights import WeightsError
+from hip_lite.envs.robot import actions_from_states
+from hip_lite.core.weights import WeightsError
 
 
 @pytest.mark.parametrize("kind", ["resnet", "vit"])
@@ -43,7 +43,7 @@ def test_short_training_beats_the_mean_state_and_resumes(tmp_path):
     result = train_inverse_dynamics(cfg, cache=cache)                   # resumes from the checkpoint
     assert result.done and result.log.steps[0] == 0 and result.log.steps[-1] == 59
     assert result.log.smoothed(10)[-1] < 0.7 * result.log.smoothed(10)[0]
-    from hip_lite.datasets import load_dataset
+    from hip_lite.envs.datasets import load_dataset
 
     errors = state_errors(result.model, load_dataset("paint-block", 2, cache=cache))
     assert errors["state_mse"] < errors["mean_state_mse"]

@@ -4,15 +4,15 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from hip_lite.bullet import p
+from hip_lite.envs.bullet import p
 from hip_lite.envs import get_domain
 from hip_lite.envs import kitchen_parts as parts
 from hip_lite.envs.kitchen_tasks import (JOINT_GOALS, KETTLE_MOVED, SUBTASK_SPLITS, SUBTASKS, kitchen_images,
                                          split_of_subtasks)
-from hip_lite.episodes import run_episode
-from hip_lite.oracle import oracle_states
+from hip_lite.planners.episodes import run_episode
+from hip_lite.envs.oracle import oracle_states
 from hip_lite.planners import OraclePlanner
-from hip_lite.robot import actions_from_states
+from hip_lite.envs.robot import actions_from_states
 
 MECHANISMS = [s for s in SUBTASKS if s != "move kettle"]
 
@@ -242,7 +242,7 @@ def test_kitchen_images_show_every_instance_and_texture():
 
 
 def test_dataset_generation(kitchen):
-    from hip_lite.datasets import DatasetConfig, generate_dataset
+    from hip_lite.envs.datasets import DatasetConfig, generate_dataset
 
     data = generate_dataset(DatasetConfig("kitchen-tasks", 4))
     tasks = kitchen.sample_tasks("seen", 4, 0, purpose="train")

@@ -4,11 +4,11 @@ import re
 import numpy as np
 import pytest
 
-from hip_lite.bullet import p
+from hip_lite.envs.bullet import p
 from hip_lite.envs import get_domain
 from hip_lite.envs import object_catalogue as cat
 from hip_lite.envs.object_arrange import BOX_FLOOR, DIRTY, catalogue_images, split_of_targets
-from hip_lite.episodes import run_episode
+from hip_lite.planners.episodes import run_episode
 from hip_lite.planners import OraclePlanner
 
 
@@ -240,7 +240,7 @@ def test_every_proposable_subgoal_is_executable(arrange, arrange_env):
 
 
 def test_dataset_generation(arrange):
-    from hip_lite.datasets import DatasetConfig, generate_dataset
+    from hip_lite.envs.datasets import DatasetConfig, generate_dataset
 
     data = generate_dataset(DatasetConfig("object-arrange", 4))
     tasks = arrange.sample_tasks("seen", 4, 0, purpose="train")

@@ -5,7 +5,7 @@ import pytest
 
 from hip_lite.envs import get_domain
 from hip_lite.envs.paint_block import COLOR_SPLITS, COLORS, LEFT
-from hip_lite.episodes import run_episode
+from hip_lite.planners.episodes import run_episode
 from hip_lite.planners import OraclePlanner
 
 
@@ -93,15 +93,15 @@ def test_white_block_is_painted_in_a_bowl(paint_block, paint_env):
 
 
 def run_planner_step(env, subgoal):
-    from hip_lite.oracle import oracle_states
-    from hip_lite.robot import actions_from_states
+    from hip_lite.envs.oracle import oracle_states
+    from hip_lite.envs.robot import actions_from_states
 
     env.execute(actions_from_states(oracle_states(env, subgoal, 16)), render=False)
 
 
 def test_left_is_image_left(paint_block, paint_env):
     """A block moved in the LEFT direction moves to smaller image columns (segmentation mask)."""
-    from hip_lite.bullet import p
+    from hip_lite.envs.bullet import p
 
     paint_env.reset(paint_block.sample_tasks("seen", 1, 0)[0])
     block = paint_env.graspable_bodies()[0]
@@ -118,7 +118,7 @@ def test_left_is_image_left(paint_block, paint_env):
 
 
 def _place(env, color, xyz):
-    from hip_lite.bullet import p
+    from hip_lite.envs.bullet import p
 
     body = env.blocks_of(color)[0]
     p.resetBasePositionAndOrientation(body, xyz, (0, 0, 0, 1), physicsClientId=env.client)

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from hip_lite.bullet import p
-from hip_lite.robot import XArm6, actions_from_states, states_from_actions
+from hip_lite.envs.bullet import p
+from hip_lite.envs.robot import XArm6, actions_from_states, states_from_actions
 
 
 def test_action_state_round_trip():
@@ -71,7 +71,7 @@ def test_ik_reaches_the_workspace_corners(paint_env, paint_block):
 
 def test_the_wrist_shows_the_suction_state(paint_block, paint_env):
     """The state must be visible in one frame: the wrist lights up while the vacuum is on, also after restore."""
-    from hip_lite.robot import SUCTION_ON_RGBA
+    from hip_lite.envs.robot import SUCTION_ON_RGBA
 
     paint_env.reset(paint_block.sample_tasks("seen", 1, 0)[0])
     robot = paint_env.robot

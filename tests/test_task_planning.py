@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import torch
 
-from hip_lite import language
-from hip_lite import task_planning as tp
-from hip_lite.cache import ArtifactCache
+from hip_lite.task import language
+from hip_lite.task import subgoal_classifier as tp
+from hip_lite.core.cache import ArtifactCache
 from hip_lite.envs import get_domain
 from hip_lite.envs.base import words
 
@@ -143,7 +143,7 @@ def test_coverage_counts_the_correct_subgoal(paint_block, tmp_path):
         def propose(self, goal, M, rng):
             return ["place white block in red bowl"]
 
-    from hip_lite.datasets import load_dataset
+    from hip_lite.envs.datasets import load_dataset
 
     data = load_dataset("paint-block", 2, cache=ArtifactCache(tmp_path))
     assert tp.coverage(Perfect(), data, 6, np.random.default_rng(0)) == 1.0
@@ -194,7 +194,7 @@ def test_mirrored_images_are_flips_of_the_originals():
 
 
 def test_goal_order_rule_reads_only_positions_in_the_goal():
-    from hip_lite.datasets import OracleDataset
+    from hip_lite.envs.datasets import OracleDataset
 
     goal = "place red mug, toy car, green cylinder, and teddy bear in brown box"
     assert tp.goal_pattern(goal, "place toy car in blue box") == (0, 3, 4, 10, "blue", 12)

@@ -3,12 +3,12 @@ import numpy as np
 import pytest
 import torch
 
-from hip_lite import diffusion
-from hip_lite.trajectory_classifier import TrajectoryClassifier, TrajectoryClassifierConfig, swap_neighbours
-from hip_lite.video_autoencoder import (AutoencoderConfig, TriplaneAutoencoder, autoencoder_config, foreground_weights,
+from hip_lite.visual import diffusion
+from hip_lite.visual.trajectory_classifier import TrajectoryClassifier, TrajectoryClassifierConfig, swap_neighbours
+from hip_lite.visual.video_autoencoder import (AutoencoderConfig, TriplaneAutoencoder, autoencoder_config, foreground_weights,
                                         reconstruction_loss, to_unit)
-from hip_lite.video_diffusion import DiffusionConfig, VideoDiffusion
-from hip_lite.video_metrics import frechet_distance
+from hip_lite.visual.video_diffusion import DiffusionConfig, VideoDiffusion
+from hip_lite.visual.video_metrics import frechet_distance
 
 
 @pytest.fixture(scope="module")
@@ -167,7 +167,8 @@ def test_frechet_distance():
 def test_grasp_errors_of_the_oracles_own_trajectories():
     """The oracle's videos as plans pick and place where the oracle does (to the inverse dynamics'
     precision) at a block's height; another case's trajectory misses; a still video never uses the suction."""
-    from hip_lite import inverse_dynamics, visual_planning as vp
+    from hip_lite.action import inverse_dynamics
+    from hip_lite.visual import video_planner as vp
 
     cases = vp.unseen_subgoal_cases("paint-block", 2)
     model = inverse_dynamics.load_released("paint-block", "resnet")
@@ -185,7 +186,8 @@ def test_grasp_errors_of_the_oracles_own_trajectories():
 def test_follow_plans_outcomes():
     """The oracle's own videos achieve every subgoal; a still video holds nothing; p_psi following the
     video of another case from this start holds the wrong object or nothing (never succeeds by chance here)."""
-    from hip_lite import inverse_dynamics, visual_planning as vp
+    from hip_lite.action import inverse_dynamics
+    from hip_lite.visual import video_planner as vp
 
     cases = vp.unseen_subgoal_cases("paint-block", 2)
     model = inverse_dynamics.load_released("paint-block", "resnet")
@@ -198,7 +200,7 @@ def test_follow_plans_outcomes():
 
 
 def test_map_log_likelihood_peaks_at_the_cell_centre():
-    from hip_lite import visual_planning as vp
+    from hip_lite.visual import video_planner as vp
 
     maps = np.zeros((2, 12, 16))
     maps[0, 3, 5] = maps[1, 10, 0] = 1.0
@@ -210,7 +212,8 @@ def test_map_log_likelihood_peaks_at_the_cell_centre():
 
 
 def test_best_of_one_is_the_plain_sampler_and_scores_need_suction():
-    from hip_lite import inverse_dynamics, visual_planning as vp
+    from hip_lite.action import inverse_dynamics
+    from hip_lite.visual import video_planner as vp
 
     planner = vp.VideoPlanner.released("paint-block")
     idm = inverse_dynamics.load_released("paint-block", "resnet")
@@ -229,7 +232,8 @@ def test_best_of_one_is_the_plain_sampler_and_scores_need_suction():
 def test_selection_study_bounds_and_chosen_plans():
     """Among k candidates, the chosen plan succeeds no more often than "any of k", which never falls as k
     grows; with one candidate all three agree; the chosen plans are `BestOfK.plan`'s (same seeds)."""
-    from hip_lite import inverse_dynamics, visual_planning as vp
+    from hip_lite.action import inverse_dynamics
+    from hip_lite.visual import video_planner as vp
 
     planner = vp.VideoPlanner.released("paint-block")
     idm = inverse_dynamics.load_released("paint-block", "resnet")
@@ -246,7 +250,7 @@ def test_selection_study_bounds_and_chosen_plans():
 
 def test_elbo_choice_does_not_depend_on_the_candidates_order():
     """All candidates of a video share the same noise draws, so the winner is a property of the texts."""
-    from hip_lite import visual_planning as vp
+    from hip_lite.visual import video_planner as vp
     from hip_lite.envs import get_domain
 
     planner = vp.VideoPlanner.released("paint-block")
@@ -264,8 +268,8 @@ def test_elbo_choice_does_not_depend_on_the_candidates_order():
 def test_a_full_scale_notebook_refuses_a_part_trained_video_model(monkeypatch):
     """Notebook 03 at full scale evaluates finished models: one released below its step budget is a clear
     error naming the command that trains it on, not hours of training inside the notebook."""
-    from hip_lite import video_diffusion as vd
-    from hip_lite.weights import WeightsError
+    from hip_lite.visual import video_diffusion as vd
+    from hip_lite.core.weights import WeightsError
 
     done = vd.released_steps("object-arrange")
     monkeypatch.setitem(vd.FULL_STEPS, "object-arrange", done)
@@ -276,7 +280,7 @@ def test_a_full_scale_notebook_refuses_a_part_trained_video_model(monkeypatch):
 
 
 def test_a_curve_keeps_the_committed_points_below_its_first_step_marked_with_their_commit():
-    from hip_lite import visual_planning as vp
+    from hip_lite.visual import video_planner as vp
 
     committed = [{"step": 2000, "measured_at": "aaa"}, {"step": 4000}, {"step": 6000}]
     curve = [{"step": 6000, "plan_success": 0.5}, {"step": 8000}]
@@ -288,8 +292,8 @@ def test_a_curve_keeps_the_committed_points_below_its_first_step_marked_with_the
 
 
 def test_committed_summary_reads_each_domains_result_and_skips_missing_ones(monkeypatch):
-    from hip_lite import figures
-    from hip_lite import visual_planning as vp
+    from hip_lite.core import figures
+    from hip_lite.visual import video_planner as vp
 
     hip = {"plan_success": 0.5, "fvd_proxy": 0.4, "final_frame_error": 4.0}
     result = {"cases": 100, "settings": {vp.HIP_SETTING: hip}, "shuffled_fvd_proxy": 14.0,
@@ -306,8 +310,8 @@ def test_committed_summary_reads_each_domains_result_and_skips_missing_ones(monk
 def test_a_machine_without_the_training_cache_takes_the_released_autoencoder_and_g_psi(tmp_path, monkeypatch):
     """Full-scale notebooks call the train functions; on a fresh machine (empty cache) these must return the
     released models, not train them again (the object-arrange autoencoder took 104 minutes)."""
-    from hip_lite import trajectory_classifier as tc
-    from hip_lite import video_autoencoder as vae
+    from hip_lite.visual import trajectory_classifier as tc
+    from hip_lite.visual import video_autoencoder as vae
 
     monkeypatch.setenv("HIP_LITE_CACHE", str(tmp_path / "cache"))
     run = vae.train_autoencoder(vae.autoencoder_config("object-arrange", "full"))

@@ -1,4 +1,4 @@
-"""The task domains, by name."""
+"""The simulator side: robot, camera, domains, oracle, and the datasets cut from its executions; domains by name."""
 from hip_lite.envs.base import SPLITS, Domain, TabletopEnv, check_split
 from hip_lite.envs.kitchen_tasks import KitchenTasks
 from hip_lite.envs.object_arrange import ObjectArrange

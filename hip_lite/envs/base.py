@@ -13,10 +13,10 @@ import weakref
 from dataclasses import dataclass
 
 import numpy as np
-from hip_lite.bullet import p
+from hip_lite.envs.bullet import p
 
-from hip_lite.camera import Camera
-from hip_lite.robot import N_JOINTS, XArm6
+from hip_lite.envs.camera import Camera
+from hip_lite.envs.robot import N_JOINTS, XArm6
 
 SPLITS = ("seen", "unseen")
 PURPOSES = ("eval", "train")

@@ -26,9 +26,9 @@ from pathlib import Path
 
 import numpy as np
 from PIL import Image
-from hip_lite.bullet import p
+from hip_lite.envs.bullet import p
 
-from hip_lite.cache import atomic_write_bytes
+from hip_lite.core.cache import atomic_write_bytes
 
 # --- the cabinet (fixed): two drawers, two knobs, the light switch and the lamp -------------------
 CABINET_MIN, CABINET_MAX = (0.26, -0.26), (0.375, -0.02)   # footprint corners (x, y)

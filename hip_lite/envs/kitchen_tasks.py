@@ -30,9 +30,9 @@ import re
 from dataclasses import dataclass
 
 import numpy as np
-from hip_lite.bullet import p
+from hip_lite.envs.bullet import p
 
-from hip_lite.camera import Camera
+from hip_lite.envs.camera import Camera
 from hip_lite.envs import kitchen_parts as parts
 from hip_lite.envs.base import Domain, TabletopEnv, Waypoint, check_split
 

@@ -22,11 +22,11 @@ import re
 from dataclasses import dataclass
 
 import numpy as np
-from hip_lite.bullet import p
+from hip_lite.envs.bullet import p
 
 from hip_lite.envs import object_catalogue as cat
 from hip_lite.envs.base import Domain, TabletopEnv, Waypoint, check_split, words
-from hip_lite.camera import Camera
+from hip_lite.envs.camera import Camera
 
 N_TARGETS, N_DISTRACTORS = 4, 3
 MAX_PREPLACED = 2            # clean targets that may start in the brown box

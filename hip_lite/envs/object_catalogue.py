@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pybullet_data
-from hip_lite.bullet import p
+from hip_lite.envs.bullet import p
 
 DATA = Path(pybullet_data.getDataPath())
 MAX_EXTENT = 0.05          # no side of an object's bounding box is longer (m)

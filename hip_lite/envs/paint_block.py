@@ -17,7 +17,7 @@ import re
 from dataclasses import dataclass
 
 import numpy as np
-from hip_lite.bullet import p
+from hip_lite.envs.bullet import p
 
 from hip_lite.envs.base import Domain, TabletopEnv, Waypoint, check_split, words
 

@@ -1,4 +1,4 @@
-"""Planners by name. The oracle comes first; learned planners join as their models land."""
+"""The closed loop (Algorithm 1: episodes, evaluation, diagnosis) and the planners, by name."""
 from hip_lite.planners.base import Planner, SubgoalPlan
 from hip_lite.planners.hip import HiPPlanner
 from hip_lite.planners.oracle import OraclePlanner

@@ -11,7 +11,7 @@ import zlib
 import numpy as np
 
 from hip_lite.planners.base import Planner, SubgoalPlan
-from hip_lite.timing import Timer
+from hip_lite.core.timing import Timer
 
 
 class HiPPlanner(Planner):
@@ -29,10 +29,11 @@ class HiPPlanner(Planner):
 
     def __init__(self, env: str, name: str = "hip", subgoals: str = "learned", omega_prime: float = 1.0,
                  encoder: str = "resnet", seed: int = 0, plan_candidates: int = 1):
-        from hip_lite import language, task_planning
+        from hip_lite.task import language
+        from hip_lite.task import subgoal_classifier as task_planning
         from hip_lite.envs import get_domain
-        from hip_lite.inverse_dynamics import load_released as load_inverse_dynamics
-        from hip_lite.visual_planning import BestOfK, VideoPlanner
+        from hip_lite.action.inverse_dynamics import load_released as load_inverse_dynamics
+        from hip_lite.visual.video_planner import BestOfK, VideoPlanner
 
         if subgoals not in self.SUBGOAL_SOURCES:
             raise ValueError(f"unknown subgoal source {subgoals!r}; valid: {', '.join(self.SUBGOAL_SOURCES)}")
@@ -62,7 +63,7 @@ class HiPPlanner(Planner):
         with timer("subgoal_classification"):
             if self.subgoals == "random":
                 return candidates[int(self.rng.integers(len(candidates)))], {"candidates": candidates}
-            from hip_lite.task_planning import choose
+            from hip_lite.task.subgoal_classifier import choose
             j, scores = choose(self.classifier, self.text, obs, self.goal, candidates)
         return candidates[j], {"candidates": candidates, "scores": scores.tolist()}
 

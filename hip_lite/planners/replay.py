@@ -4,12 +4,12 @@ from __future__ import annotations
 import numpy as np
 
 from hip_lite.envs.base import TabletopEnv
-from hip_lite.oracle import oracle_states
+from hip_lite.envs.oracle import oracle_states
 from hip_lite.planners.base import SubgoalPlan
 from hip_lite.planners.oracle import OraclePlanner
-from hip_lite.robot import actions_from_states
-from hip_lite.scales import FRAMES_PER_SUBGOAL
-from hip_lite.timing import Timer
+from hip_lite.envs.robot import actions_from_states
+from hip_lite.core.scales import FRAMES_PER_SUBGOAL
+from hip_lite.core.timing import Timer
 
 
 def imagined_rollout(env: TabletopEnv, subgoal: str, obs: np.ndarray, T: int) -> np.ndarray:
@@ -30,7 +30,7 @@ class ReplayPlanner(OraclePlanner):
     """
 
     def __init__(self, env: str, encoder: str, T: int = FRAMES_PER_SUBGOAL):
-        from hip_lite.inverse_dynamics import load_released
+        from hip_lite.action.inverse_dynamics import load_released
 
         super().__init__(env, T)
         self.name = f"replay-{encoder}"

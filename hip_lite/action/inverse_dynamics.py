@@ -12,13 +12,13 @@ import numpy as np
 import torch
 from torch import nn
 
-from hip_lite.cache import ArtifactCache
-from hip_lite.datasets import OracleDataset, load_dataset
-from hip_lite.encoders import EncoderConfig, load_init, make_encoder
-from hip_lite.robot import N_JOINTS, STATE_DIM, actions_from_states
-from hip_lite.scales import get_scale
-from hip_lite.training import TrainResult, released_run, train_resumable
-from hip_lite.weights import load_weights, save_weights
+from hip_lite.core.cache import ArtifactCache
+from hip_lite.envs.datasets import OracleDataset, load_dataset
+from hip_lite.action.encoders import EncoderConfig, load_init, make_encoder
+from hip_lite.envs.robot import N_JOINTS, STATE_DIM, actions_from_states
+from hip_lite.core.scales import get_scale
+from hip_lite.core.training import TrainResult, released_run, train_resumable
+from hip_lite.core.weights import load_weights, save_weights
 
 # The cache key's code version. Bump it when a change alters what training produces; an explicit
 # version (not a source hash) keeps hours of checkpointed training valid across unrelated edits.

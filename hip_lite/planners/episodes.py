@@ -7,7 +7,7 @@ import numpy as np
 
 from hip_lite.envs.base import Domain, TabletopEnv
 from hip_lite.planners.base import Planner
-from hip_lite.timing import Timer
+from hip_lite.core.timing import Timer
 
 
 @dataclass

@@ -11,11 +11,11 @@ import time
 from pathlib import Path
 
 from hip_lite import REPO_ROOT
-from hip_lite.cache import atomic_write_bytes
-from hip_lite.provenance import provenance
+from hip_lite.core.cache import atomic_write_bytes
+from hip_lite.core.provenance import provenance
 
 RUNS_ENV_VAR = "HIP_LITE_RUNS"
-_STARTED = time.time()  # wall time is measured from the first import of hip_lite.figures
+_STARTED = time.time()  # wall time is measured from the first import of hip_lite.core.figures
 
 
 def runs_dir(scale: str) -> Path:

@@ -40,6 +40,16 @@ def source_hash(*relative_paths: str) -> str:
     return digest.hexdigest()[:12]
 
 
+# Modules whose classes sit in cache entries written before the package had folders (a checkpoint's
+# TrainLog, an oracle dataset): their old names still load, so no checkpoint is lost to the move.
+MOVED_MODULES = {"hip_lite.training": "hip_lite.core.training", "hip_lite.datasets": "hip_lite.envs.datasets"}
+
+
+class _Unpickler(pickle.Unpickler):
+    def find_class(self, module: str, name: str):
+        return super().find_class(MOVED_MODULES.get(module, module), name)
+
+
 def _jsonable(config: Any) -> Any:
     return asdict(config) if is_dataclass(config) else config
 
@@ -98,7 +108,7 @@ class ArtifactCache:
             if meta["sha256"] != _sha256(path):
                 raise ValueError("checksum mismatch")
             with open(path, "rb") as handle:
-                return pickle.load(handle)
+                return _Unpickler(handle).load()
         except Exception as exc:  # any failure means: rebuild
             warnings.warn(f"cache entry {path} is unreadable ({exc}); rebuilding it", stacklevel=2)
             path.unlink(missing_ok=True)

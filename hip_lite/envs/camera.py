@@ -2,7 +2,7 @@
 from dataclasses import dataclass
 
 import numpy as np
-from hip_lite.bullet import p
+from hip_lite.envs.bullet import p
 
 
 @dataclass(frozen=True)

@@ -18,15 +18,15 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from hip_lite.cache import ArtifactCache
-from hip_lite.datasets import OracleDataset, load_dataset
-from hip_lite.encoders import EncoderConfig, make_encoder, to_float_images
+from hip_lite.core.cache import ArtifactCache
+from hip_lite.envs.datasets import OracleDataset, load_dataset
+from hip_lite.action.encoders import EncoderConfig, make_encoder, to_float_images
 from hip_lite.envs import get_domain
 from hip_lite.envs.base import words
-from hip_lite.language import LanguageModel
-from hip_lite.scales import get_scale
-from hip_lite.training import TrainResult, released_run, train_resumable
-from hip_lite.weights import fingerprint
+from hip_lite.task.language import LanguageModel
+from hip_lite.core.scales import get_scale
+from hip_lite.core.training import TrainResult, released_run, train_resumable
+from hip_lite.core.weights import fingerprint
 
 CODE_VERSION = "subgoal-classifier-3"  # 2: goal <sep> summary state; 3: per-word candidate states in context
 
@@ -239,7 +239,7 @@ def make_classifier(cfg: ClassifierConfig, goal_dim: int, candidate_dim: int) ->
     if cfg.readout == "mlp":
         return SubgoalClassifier(cfg, goal_dim, candidate_dim)
     if cfg.readout == "decoder":
-        from hip_lite import video_autoencoder
+        from hip_lite.visual import video_autoencoder
 
         autoencoder = video_autoencoder.load_released(cfg.env)
         return CandidateDecoder(cfg, goal_dim, candidate_dim, autoencoder.frame_encoder, 2 * autoencoder.cfg.width)
@@ -402,7 +402,7 @@ def _identity(cfg: ClassifierConfig, lm: LanguageModel, model: nn.Module) -> dic
 
 def release(result: TrainResult, lm: LanguageModel) -> None:
     """Write the trained full-scale f_phi to hip_lite/weights/ (fp16)."""
-    from hip_lite.weights import save_weights
+    from hip_lite.core.weights import save_weights
 
     env = result.model.cfg.env
     save_weights(weights_name(env), result.model.state_dict(), _identity(result.model.cfg, lm, result.model),
@@ -412,7 +412,7 @@ def release(result: TrainResult, lm: LanguageModel) -> None:
 
 def load_released(env: str, lm: LanguageModel) -> nn.Module:
     """The released full-scale f_phi for `env`, which reads the released LM's text features."""
-    from hip_lite.weights import load_weights
+    from hip_lite.core.weights import load_weights
 
     text = TextFeatures(lm)
     cfg = classifier_config(env, "full")

@@ -18,14 +18,14 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from hip_lite import diffusion
-from hip_lite.cache import ArtifactCache
-from hip_lite.datasets import load_dataset
-from hip_lite.scales import get_scale
-from hip_lite.training import TrainResult, released_run, train_resumable
-from hip_lite.video_autoencoder import TriplaneAutoencoder, encode_video_dataset
-from hip_lite.video_diffusion import timestep_embedding
-from hip_lite.weights import fingerprint, load_weights, save_weights
+from hip_lite.visual import diffusion
+from hip_lite.core.cache import ArtifactCache
+from hip_lite.envs.datasets import load_dataset
+from hip_lite.core.scales import get_scale
+from hip_lite.core.training import TrainResult, released_run, train_resumable
+from hip_lite.visual.video_autoencoder import TriplaneAutoencoder, encode_video_dataset
+from hip_lite.visual.video_diffusion import timestep_embedding
+from hip_lite.core.weights import fingerprint, load_weights, save_weights
 
 CODE_VERSION = "trajectory-classifier-1"
 SWAPS = 5

@@ -16,8 +16,8 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from hip_lite.cache import ArtifactCache
-from hip_lite.parallel import progress_enabled
+from hip_lite.core.cache import ArtifactCache
+from hip_lite.core.parallel import progress_enabled
 
 CHECKPOINT_EVERY_S = 120.0
 
@@ -73,7 +73,7 @@ def released_run(weights: str, identity: Any) -> Callable[[], tuple[dict, TrainL
     """A `warm_start` for train_resumable: the released weights `weights`, with their loss curve as
     the log, when they were trained with exactly this `identity`; None otherwise."""
     def warm() -> tuple[dict, TrainLog] | None:
-        from hip_lite.weights import WeightsError, load_weights, weights_info
+        from hip_lite.core.weights import WeightsError, load_weights, weights_info
 
         try:
             state = load_weights(weights, identity)

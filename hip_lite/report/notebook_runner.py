@@ -8,8 +8,8 @@ from pathlib import Path
 
 from hip_lite import PACKAGE_DIR, REPO_ROOT
 from hip_lite.envs import DOMAINS, get_domain
-from hip_lite.figures import runs_dir
-from hip_lite.scales import get_scale
+from hip_lite.core.figures import runs_dir
+from hip_lite.core.scales import get_scale
 
 NOTEBOOK_DIR = REPO_ROOT / "notebooks"
 # Notebooks that study one domain per run (their `env_name` parameter). At full scale one run takes

@@ -16,8 +16,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from hip_lite import PACKAGE_DIR
-from hip_lite.cache import atomic_write_bytes
-from hip_lite.provenance import provenance
+from hip_lite.core.cache import atomic_write_bytes
+from hip_lite.core.provenance import provenance
 
 if TYPE_CHECKING:  # torch is imported lazily: `import hip_lite` stays light
     import torch

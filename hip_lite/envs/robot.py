@@ -18,10 +18,10 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
-from hip_lite.bullet import p
+from hip_lite.envs.bullet import p
 import pybullet_data
 
-from hip_lite.cache import atomic_write_bytes
+from hip_lite.core.cache import atomic_write_bytes
 
 N_JOINTS = 6
 STATE_DIM = N_JOINTS + 1

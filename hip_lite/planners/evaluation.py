@@ -4,11 +4,11 @@ from __future__ import annotations
 import numpy as np
 
 from hip_lite.envs import check_split, get_domain
-from hip_lite.episodes import run_episode
-from hip_lite.parallel import chunks, parallel_map
+from hip_lite.planners.episodes import run_episode
+from hip_lite.core.parallel import chunks, parallel_map
 from hip_lite.planners import make_planner
-from hip_lite.scales import get_scale
-from hip_lite.timing import Timer
+from hip_lite.core.scales import get_scale
+from hip_lite.core.timing import Timer
 
 
 def _evaluate_chunk(job) -> list[dict]:
@@ -85,8 +85,8 @@ def committed_summary(env_names) -> list[dict]:
     """Notebook 05's headline at full scale, one row per domain and planner with a committed result
     (`figures/hip_<env>.result.json`): success in % on each split as (mean, standard error over seeds),
     beside the paper's (None where it reports none)."""
-    from hip_lite.figures import load_result
-    from hip_lite.paper import paper_success
+    from hip_lite.core.figures import load_result
+    from hip_lite.report.paper import paper_success
 
     rows = []
     for env in env_names:

@@ -1,13 +1,13 @@
 """What `python -m hip_lite train MODEL` can train, by name."""
 from __future__ import annotations
 
-from hip_lite.scales import get_scale
-from hip_lite.training import TrainResult
+from hip_lite.core.scales import get_scale
+from hip_lite.core.training import TrainResult
 
 
 def _inverse_dynamics(encoder: str):
     def train(env: str, scale: str, minutes: float | None, workers: int, release: bool) -> TrainResult:
-        from hip_lite import inverse_dynamics as inv
+        from hip_lite.action import inverse_dynamics as inv
 
         result = inv.train_inverse_dynamics(inv.inverse_dynamics_config(env, encoder, scale), minutes, workers)
         if release and result.done and not result.from_release and get_scale(scale).name == "full":
@@ -17,7 +17,7 @@ def _inverse_dynamics(encoder: str):
 
 
 def _language_model(env: str, scale: str, minutes: float | None, workers: int, release: bool) -> TrainResult:
-    from hip_lite import language
+    from hip_lite.task import language
 
     result = language.train_language_model(language.language_model_config(scale), minutes)
     if release and result.done and not result.from_release and get_scale(scale).name == "full":
@@ -26,7 +26,8 @@ def _language_model(env: str, scale: str, minutes: float | None, workers: int, r
 
 
 def _subgoal_classifier(env: str, scale: str, minutes: float | None, workers: int, release: bool) -> TrainResult:
-    from hip_lite import language, task_planning
+    from hip_lite.task import language
+    from hip_lite.task import subgoal_classifier as task_planning
 
     lm = language.load_released() if get_scale(scale).name == "full" else \
         language.train_language_model(language.language_model_config(scale)).model
@@ -37,7 +38,7 @@ def _subgoal_classifier(env: str, scale: str, minutes: float | None, workers: in
 
 
 def _video_autoencoder(env: str, scale: str, minutes: float | None, workers: int, release: bool) -> TrainResult:
-    from hip_lite import video_autoencoder as vae
+    from hip_lite.visual import video_autoencoder as vae
 
     result = vae.train_autoencoder(vae.autoencoder_config(env, scale), minutes, workers)
     if release and result.done and not result.from_release and get_scale(scale).name == "full":
@@ -48,13 +49,14 @@ def _video_autoencoder(env: str, scale: str, minutes: float | None, workers: int
 def _frozen_video_inputs(env: str, scale: str):
     """The autoencoder and LM a video model builds on: always the released ones, at every scale, since
     a model trained on a briefly trained autoencoder's latents has nothing to learn from."""
-    from hip_lite import language, video_autoencoder as vae
+    from hip_lite.task import language
+    from hip_lite.visual import video_autoencoder as vae
 
     return vae.load_released(env), language.load_released()
 
 
 def _video_diffusion(env: str, scale: str, minutes: float | None, workers: int, release: bool) -> TrainResult:
-    from hip_lite import video_diffusion as vd
+    from hip_lite.visual import video_diffusion as vd
 
     autoencoder, lm = _frozen_video_inputs(env, scale)
     result = vd.train_diffusion(vd.diffusion_config(env, scale), autoencoder, lm, minutes, workers)
@@ -67,7 +69,7 @@ def _video_diffusion(env: str, scale: str, minutes: float | None, workers: int, 
 
 def _grounding_refit(env: str, scale: str, minutes: float | None, workers: int, release: bool) -> TrainResult:
     """The pick and place head refit alone after the video model (at ci scale on a few tasks, not released)."""
-    from hip_lite import grounding_refit as gr
+    from hip_lite.visual import grounding_refit as gr
 
     _, lm = _frozen_video_inputs(env, scale)
     cfg = gr.refit_config(env, scale)
@@ -83,7 +85,7 @@ def _grounding_refit(env: str, scale: str, minutes: float | None, workers: int, 
 
 
 def _trajectory_classifier(env: str, scale: str, minutes: float | None, workers: int, release: bool) -> TrainResult:
-    from hip_lite import trajectory_classifier as tc
+    from hip_lite.visual import trajectory_classifier as tc
 
     autoencoder, _ = _frozen_video_inputs(env, scale)
     result = tc.train_trajectory_classifier(tc.trajectory_classifier_config(env, scale), autoencoder, minutes, workers)

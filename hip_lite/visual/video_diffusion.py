@@ -25,14 +25,14 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from hip_lite import diffusion
-from hip_lite.cache import ArtifactCache
-from hip_lite.grounding import GroundingHead, dataset_cells, grounding_loss, pretrain
-from hip_lite.language import LanguageModel
-from hip_lite.scales import get_scale
-from hip_lite.training import TrainLog, TrainResult, train_resumable
-from hip_lite.video_autoencoder import TriplaneAutoencoder, encode_video_dataset
-from hip_lite.weights import WeightsError, fingerprint, load_weights, save_weights, weights_info
+from hip_lite.visual import diffusion
+from hip_lite.core.cache import ArtifactCache
+from hip_lite.visual.grounding import GroundingHead, dataset_cells, grounding_loss, pretrain
+from hip_lite.task.language import LanguageModel
+from hip_lite.core.scales import get_scale
+from hip_lite.core.training import TrainLog, TrainResult, train_resumable
+from hip_lite.visual.video_autoencoder import TriplaneAutoencoder, encode_video_dataset
+from hip_lite.core.weights import WeightsError, fingerprint, load_weights, save_weights, weights_info
 
 # A confident grounding head's softmax underflows to denormal floats, which x86 CPUs compute many times
 # slower; in the convolutions that read its maps they made a training step ~1.5x slower (object-arrange:

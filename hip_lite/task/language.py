@@ -20,12 +20,12 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from hip_lite.cache import ArtifactCache
+from hip_lite.core.cache import ArtifactCache
 from hip_lite.envs import get_domain
 from hip_lite.envs.base import words
-from hip_lite.scales import get_scale
-from hip_lite.training import TrainResult, released_run, train_resumable
-from hip_lite.weights import load_weights, save_weights
+from hip_lite.core.scales import get_scale
+from hip_lite.core.training import TrainResult, released_run, train_resumable
+from hip_lite.core.weights import load_weights, save_weights
 
 PAD, BOS, SEP, EOS = "<pad>", "<bos>", "<sep>", "<eos>"
 CODE_VERSION = "language-model-1"

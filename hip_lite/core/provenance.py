@@ -3,7 +3,7 @@ import datetime as _dt
 import subprocess
 
 from hip_lite import REPO_ROOT
-from hip_lite.devices import describe_device
+from hip_lite.core.devices import describe_device
 
 CODE_PATHS = ("hip_lite", ":!hip_lite/weights", "notebooks/*.ipynb", "pyproject.toml", "environment.txt")
 

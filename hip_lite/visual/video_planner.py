@@ -16,17 +16,17 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from hip_lite import diffusion
-from hip_lite.datasets import load_dataset
+from hip_lite.visual import diffusion
+from hip_lite.envs.datasets import load_dataset
 from hip_lite.envs import get_domain
-from hip_lite.grounding import (COLS, PIXELS_PER_CELL, ROWS, PixelGroundingHead, cells_found, dataset_cells,
+from hip_lite.visual.grounding import (COLS, PIXELS_PER_CELL, ROWS, PixelGroundingHead, cells_found, dataset_cells,
                                 frame_pixels, suction_tips)
-from hip_lite.oracle import oracle_states
-from hip_lite.robot import actions_from_states
-from hip_lite.scales import FRAMES_PER_SUBGOAL
-from hip_lite.trajectory_classifier import TrajectoryClassifier
-from hip_lite.video_autoencoder import TriplaneAutoencoder, tiled_first_frames
-from hip_lite.video_diffusion import SubgoalTokens, VideoDiffusion
+from hip_lite.envs.oracle import oracle_states
+from hip_lite.envs.robot import actions_from_states
+from hip_lite.core.scales import FRAMES_PER_SUBGOAL
+from hip_lite.visual.trajectory_classifier import TrajectoryClassifier
+from hip_lite.visual.video_autoencoder import TriplaneAutoencoder, tiled_first_frames
+from hip_lite.visual.video_diffusion import SubgoalTokens, VideoDiffusion
 
 
 class VideoPlanner:
@@ -41,7 +41,11 @@ class VideoPlanner:
     def released(cls, env: str, **kwargs) -> "VideoPlanner":
         """The released full-scale models for `env`, with the refit pick and place head where one is
         released (`grounding_refit`)."""
-        from hip_lite import grounding_refit, language, trajectory_classifier, video_autoencoder, video_diffusion
+        from hip_lite.visual import grounding_refit
+        from hip_lite.task import language
+        from hip_lite.visual import trajectory_classifier
+        from hip_lite.visual import video_autoencoder
+        from hip_lite.visual import video_diffusion
 
         lm = language.load_released()
         autoencoder = video_autoencoder.load_released(env)
@@ -345,7 +349,7 @@ def evaluate_plans(planner: VideoPlanner | BestOfK, env_name: str, cases: list[S
 def plan_metrics(plans: np.ndarray, seconds: float, env_name: str, cases: list[SubgoalCase], inverse_dynamics,
                  fvd_encoder, seed: int = 0) -> dict:
     """`evaluate_plans`' measures of plans already sampled (in `seconds` per plan)."""
-    from hip_lite.video_metrics import fvd_proxy
+    from hip_lite.visual.video_metrics import fvd_proxy
 
     truths = np.stack([c.oracle_video for c in cases])
     grasp = grasp_errors(env_name, cases, plans, inverse_dynamics, seed)
@@ -401,7 +405,7 @@ def committed_summary(env_names, steps: int = 25) -> list[dict]:
     (`figures/visual_planning_<env>.result.json`): plan success (one draw, and best of 8), FVD-proxy
     beside shuffled real trajectories, final-frame error beside a still video, sampling time with
     `steps` DDIM steps (the planner's default) against the paper's 7.32 s on a GPU."""
-    from hip_lite.figures import load_result
+    from hip_lite.core.figures import load_result
 
     rows = []
     for env in env_names:

@@ -30,11 +30,11 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from hip_lite.cache import ArtifactCache
-from hip_lite.datasets import load_dataset
-from hip_lite.scales import FRAMES_PER_SUBGOAL, get_scale
-from hip_lite.training import TrainResult, released_run, train_resumable
-from hip_lite.weights import fingerprint, load_weights, save_weights
+from hip_lite.core.cache import ArtifactCache
+from hip_lite.envs.datasets import load_dataset
+from hip_lite.core.scales import FRAMES_PER_SUBGOAL, get_scale
+from hip_lite.core.training import TrainResult, released_run, train_resumable
+from hip_lite.core.weights import fingerprint, load_weights, save_weights
 
 CODE_VERSION = "video-autoencoder-2"  # 2: foreground-weighted loss
 

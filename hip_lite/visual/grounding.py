@@ -25,11 +25,11 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from hip_lite.cache import ArtifactCache, source_hash
-from hip_lite.datasets import load_dataset
+from hip_lite.core.cache import ArtifactCache, source_hash
+from hip_lite.envs.datasets import load_dataset
 from hip_lite.envs import get_domain
-from hip_lite.robot import N_JOINTS
-from hip_lite.scales import FRAMES_PER_SUBGOAL
+from hip_lite.envs.robot import N_JOINTS
+from hip_lite.core.scales import FRAMES_PER_SUBGOAL
 
 ROWS, COLS = 12, 16          # z^T's cells (4 x 4 pixels each); the canvas is z^T over z^H over z^W
 PIXELS_PER_CELL = 4
@@ -70,7 +70,7 @@ def dataset_cells(env: str, train_tasks: int, seed: int = 0, split: str = "seen"
     cache = cache or ArtifactCache()
     config = {"env": env, "tasks": train_tasks, "seed": seed, "split": split}
     build = lambda: grasp_cells(env, load_dataset(env, train_tasks, seed, split=split, cache=cache).states)
-    return torch.from_numpy(cache.get_or_build("grounding_cells", config, source_hash("grounding.py"), build))
+    return torch.from_numpy(cache.get_or_build("grounding_cells", config, source_hash("visual/grounding.py"), build))
 
 
 class GroundingHead(nn.Module):

@@ -57,8 +57,9 @@ def diffusion_step_seconds(env: str, flush_denormal: bool = True, steps: int = 1
     the training data first if the cache lacks it (minutes)."""
     import torch
 
-    from hip_lite import language, video_autoencoder
-    from hip_lite import video_diffusion as vd
+    from hip_lite.task import language
+    from hip_lite.visual import video_autoencoder
+    from hip_lite.visual import video_diffusion as vd
 
     autoencoder, lm = video_autoencoder.load_released(env), language.load_released()
     model = vd.load_released(env, autoencoder, lm).train()

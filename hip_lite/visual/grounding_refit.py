@@ -20,14 +20,14 @@ import time
 
 import torch
 
-from hip_lite.cache import ArtifactCache, source_hash
-from hip_lite.datasets import load_dataset
-from hip_lite.grounding import PixelGroundingHead, cell_accuracy, dataset_cells, fit_early_stopped, frame_pixels
-from hip_lite.language import LanguageModel
-from hip_lite.scales import get_scale
-from hip_lite.training import TrainLog
-from hip_lite.video_diffusion import SubgoalTokens, diffusion_config
-from hip_lite.weights import WeightsError, fingerprint, load_weights, save_weights, weights_info
+from hip_lite.core.cache import ArtifactCache, source_hash
+from hip_lite.envs.datasets import load_dataset
+from hip_lite.visual.grounding import PixelGroundingHead, cell_accuracy, dataset_cells, fit_early_stopped, frame_pixels
+from hip_lite.task.language import LanguageModel
+from hip_lite.core.scales import get_scale
+from hip_lite.core.training import TrainLog
+from hip_lite.visual.video_diffusion import SubgoalTokens, diffusion_config
+from hip_lite.core.weights import WeightsError, fingerprint, load_weights, save_weights, weights_info
 
 REFIT_TASKS = {"paint-block": 3000, "object-arrange": 3000}   # extra seen tasks at full scale
 EXTRA_SEED, VALIDATION_SEED = 1, 5   # the video model trained on seed 0's tasks
@@ -70,7 +70,7 @@ def refit(lm: LanguageModel, cfg: dict, cache: ArtifactCache | None = None) -> d
                                   cfg["seed"], log)
         return {"state": head.state_dict(), "curve": curve, "after": cell_accuracy(head, *val), "log": log,
                 "clips": len(train[0]), "seconds": round(time.time() - began, 1)}
-    return cache.get_or_build("grounding_refit", _identity(cfg, lm), source_hash("grounding.py", "grounding_refit.py"),
+    return cache.get_or_build("grounding_refit", _identity(cfg, lm), source_hash("visual/grounding.py", "visual/grounding_refit.py"),
                               build)
 
 

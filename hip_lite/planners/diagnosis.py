@@ -15,7 +15,7 @@ import numpy as np
 
 from hip_lite.planners.base import Planner, SubgoalPlan
 from hip_lite.planners.replay import imagined_rollout
-from hip_lite.timing import Timer
+from hip_lite.core.timing import Timer
 
 CAUSES = ("wrong subgoal", "bad video", "bad actions", "out of subgoals")
 

@@ -15,14 +15,14 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from hip_lite.cache import ArtifactCache, source_hash
+from hip_lite.core.cache import ArtifactCache, source_hash
 from hip_lite.envs import get_domain
-from hip_lite.episodes import run_episode
-from hip_lite.parallel import chunks, parallel_map
+from hip_lite.planners.episodes import run_episode
+from hip_lite.core.parallel import chunks, parallel_map
 from hip_lite.planners.oracle import OraclePlanner
-from hip_lite.scales import FRAMES_PER_SUBGOAL
+from hip_lite.core.scales import FRAMES_PER_SUBGOAL
 
-CODE = ("envs", "robot.py", "camera.py", "oracle.py", "episodes.py", "planners/base.py", "planners/oracle.py", "datasets.py")
+CODE = ("envs", "planners/episodes.py", "planners/base.py", "planners/oracle.py")
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,1 @@
+"""Shared machinery: artifact cache, released weights, the resumable training loop, scales, seeding, provenance, timing."""

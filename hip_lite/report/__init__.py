@@ -1,0 +1,1 @@
+"""What the notebooks show: pictures, the paper's numbers, benchmarks, the notebook runner."""

@@ -10,6 +10,8 @@ import json
 import os
 import sys
 
+from hip_lite.core.figures import RUNS_ENV_VAR
+from hip_lite.core.scales import get_scale
 from hip_lite.core.weights import WeightsError
 
 
@@ -58,9 +60,7 @@ def _build_parser() -> argparse.ArgumentParser:
 
 
 def _evaluate(args) -> None:
-    from hip_lite.planners.evaluation import evaluate
-
-    from hip_lite.core.scales import get_scale
+    from hip_lite.planners.evaluation import evaluate   # lazy: fast start
 
     tasks = get_scale(args.scale).eval_tasks if args.tasks is None else args.tasks
     _require(tasks >= 1, "--tasks must be at least 1")
@@ -82,8 +82,8 @@ def _require(condition: bool, message: str) -> None:
 
 
 def _train(args) -> None:
-    from hip_lite.envs import get_domain
-    from hip_lite.models import train_model
+    from hip_lite.envs import get_domain   # lazy: fast start
+    from hip_lite.models import train_model   # lazy: fast start
 
     get_domain(args.env)
     result = train_model(args.model, args.env, args.scale, args.minutes, args.workers, args.release)
@@ -95,12 +95,10 @@ def _train(args) -> None:
 
 
 def _demo(args) -> None:
-    from hip_lite.report.visualize import episode_animation, write_gif
-    from hip_lite.envs import get_domain
-    from hip_lite.planners.episodes import run_episode
-    from hip_lite.planners import make_planner
-
-    from hip_lite.core.figures import RUNS_ENV_VAR
+    from hip_lite.envs import get_domain   # lazy: fast start
+    from hip_lite.planners import make_planner   # lazy: fast start
+    from hip_lite.planners.episodes import run_episode   # lazy: fast start
+    from hip_lite.report.visualize import episode_animation, write_gif   # lazy: fast start
 
     _require(args.seed >= 0, "--seed must be non-negative")
     domain = get_domain(args.env)
@@ -119,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args = _build_parser().parse_args(argv)
         if args.command == "reproduce":
-            from hip_lite.report.notebook_runner import reproduce
+            from hip_lite.report.notebook_runner import reproduce   # lazy: fast start
 
             reproduce(args.scale, args.only, args.out, args.force, args.env)
         elif args.command == "evaluate":

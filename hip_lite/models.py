@@ -1,105 +1,86 @@
-"""What `python -m hip_lite train MODEL` can train, by name."""
+"""Every model `python -m hip_lite train MODEL` can train, with the frozen models each one reads.
+
+A model declares itself once, in its own module (`core.release.TrainedModel`: config, network, identity,
+training run); its entry here adds the inputs it trains on. Each entry imports its model's level only
+when that model trains (lazy): importing the video model switches torch to flushing denormal floats
+(`visual.noise_model`), which the other models never trained with.
+"""
 from __future__ import annotations
 
+from hip_lite.core.release import TrainedModel
 from hip_lite.core.scales import get_scale
 from hip_lite.core.training import TrainResult
 
 
-def _inverse_dynamics(encoder: str):
-    def train(env: str, scale: str, minutes: float | None, workers: int, release: bool) -> TrainResult:
-        from hip_lite.action import inverse_dynamics as inv
+def _language_model(env: str, scale: str) -> tuple[TrainedModel, tuple]:
+    from hip_lite.task import language   # lazy: this level only (above)
 
-        result = inv.train_inverse_dynamics(inv.inverse_dynamics_config(env, encoder, scale), minutes, workers)
-        if release and result.done and not result.from_release and get_scale(scale).name == "full":
-            inv.release(result)
-        return result
-    return train
+    return language.MODEL, ()        # text only; the same LM serves every domain
 
 
-def _language_model(env: str, scale: str, minutes: float | None, workers: int, release: bool) -> TrainResult:
-    from hip_lite.task import language
-
-    result = language.train_language_model(language.language_model_config(scale), minutes)
-    if release and result.done and not result.from_release and get_scale(scale).name == "full":
-        language.release(result)
-    return result
-
-
-def _subgoal_classifier(env: str, scale: str, minutes: float | None, workers: int, release: bool) -> TrainResult:
-    from hip_lite.task import language
-    from hip_lite.task import subgoal_classifier as task_planning
+def _subgoal_classifier(env: str, scale: str) -> tuple[TrainedModel, tuple]:
+    """f_phi reads the LM of its own scale (at full scale the released one)."""
+    from hip_lite.task import language, subgoal_classifier   # lazy: this level only (above)
 
     lm = language.load_released() if get_scale(scale).name == "full" else \
         language.train_language_model(language.language_model_config(scale)).model
-    result = task_planning.train_classifier(task_planning.classifier_config(env, scale), lm, minutes, workers)
-    if release and result.done and not result.from_release and get_scale(scale).name == "full":
-        task_planning.release(result, lm)
-    return result
+    return subgoal_classifier.MODEL, (lm,)
 
 
-def _video_autoencoder(env: str, scale: str, minutes: float | None, workers: int, release: bool) -> TrainResult:
-    from hip_lite.visual import video_autoencoder as vae
+def _inverse_dynamics(encoder: str):
+    def entry(env: str, scale: str) -> tuple[TrainedModel, tuple]:
+        from hip_lite.action import inverse_dynamics   # lazy: this level only (above)
 
-    result = vae.train_autoencoder(vae.autoencoder_config(env, scale), minutes, workers)
-    if release and result.done and not result.from_release and get_scale(scale).name == "full":
-        vae.release(result)
-    return result
-
-
-def _frozen_video_inputs(env: str, scale: str):
-    """The autoencoder and LM a video model builds on: always the released ones, at every scale, since
-    a model trained on a briefly trained autoencoder's latents has nothing to learn from."""
-    from hip_lite.task import language
-    from hip_lite.visual import video_autoencoder as vae
-
-    return vae.load_released(env), language.load_released()
+        return inverse_dynamics.MODELS[encoder], ()
+    return entry
 
 
-def _video_diffusion(env: str, scale: str, minutes: float | None, workers: int, release: bool) -> TrainResult:
-    from hip_lite.visual import video_diffusion as vd
+def _video_autoencoder(env: str, scale: str) -> tuple[TrainedModel, tuple]:
+    from hip_lite.visual import video_autoencoder   # lazy: this level only (above)
 
-    autoencoder, lm = _frozen_video_inputs(env, scale)
-    result = vd.train_diffusion(vd.diffusion_config(env, scale), autoencoder, lm, minutes, workers)
-    # its step count is a budget (constant learning rate): a run stopped by --minutes is as releasable
-    # as a finished one, and a later run continues from the release
-    if release and not result.from_release and get_scale(scale).name == "full":
-        vd.release(result, autoencoder, lm)
-    return result
+    return video_autoencoder.MODEL, ()
 
 
-def _grounding_refit(env: str, scale: str, minutes: float | None, workers: int, release: bool) -> TrainResult:
+def _released_autoencoder(env: str):
+    """The autoencoder the video models build on: the released one at every scale, since a model trained
+    on a briefly trained autoencoder's latents has nothing to learn from."""
+    from hip_lite.visual import video_autoencoder   # lazy: this level only (above)
+
+    return video_autoencoder.load_released(env)
+
+
+def _released_lm():
+    """The text encoder the video models read: the released LM at every scale, for the same reason."""
+    from hip_lite.task import language   # lazy: this level only (above)
+
+    return language.load_released()
+
+
+def _video_diffusion(env: str, scale: str) -> tuple[TrainedModel, tuple]:
+    from hip_lite.visual import video_diffusion   # lazy: this level only (above)
+
+    return video_diffusion.MODEL, (_released_autoencoder(env), _released_lm())
+
+
+def _grounding_refit(env: str, scale: str) -> tuple[TrainedModel, tuple]:
     """The pick and place head refit alone after the video model (at ci scale on a few tasks, not released)."""
-    from hip_lite.visual import grounding_refit as gr
+    from hip_lite.visual import grounding_refit   # lazy: this level only (above)
 
-    _, lm = _frozen_video_inputs(env, scale)
-    cfg = gr.refit_config(env, scale)
-    result = gr.refit(lm, cfg)
-    if release and get_scale(scale).name == "full":
-        gr.release(result, lm, cfg)
-    found = result["after"]
-    print(f"validation cells found (exact) by the refit head: pick {found['pick_exact']:.3f}, "
-          f"place {found['place_exact']:.3f} ({result['clips']:,} training clips, {result['seconds']:.0f} s)")
-    head = gr.PixelGroundingHead(lm.cfg.dim)
-    head.load_state_dict(result["state"])
-    return TrainResult(head, result["log"], True)
+    return grounding_refit.MODEL, (_released_lm(),)
 
 
-def _trajectory_classifier(env: str, scale: str, minutes: float | None, workers: int, release: bool) -> TrainResult:
-    from hip_lite.visual import trajectory_classifier as tc
+def _trajectory_classifier(env: str, scale: str) -> tuple[TrainedModel, tuple]:
+    from hip_lite.visual import trajectory_classifier   # lazy: this level only (above)
 
-    autoencoder, _ = _frozen_video_inputs(env, scale)
-    result = tc.train_trajectory_classifier(tc.trajectory_classifier_config(env, scale), autoencoder, minutes, workers)
-    if release and result.done and not result.from_release and get_scale(scale).name == "full":
-        tc.release(result, autoencoder)
-    return result
+    return trajectory_classifier.MODEL, (_released_autoencoder(env),)
 
 
 TRAINABLE = {
-    "language-model": _language_model,          # text only; the same LM serves every domain
+    "language-model": _language_model,
     "subgoal-classifier": _subgoal_classifier,
     "inverse-dynamics-resnet": _inverse_dynamics("resnet"),
     "inverse-dynamics-vit": _inverse_dynamics("vit"),
-    "video-autoencoder": _video_autoencoder,             # train before the two below: they read its latents
+    "video-autoencoder": _video_autoencoder,             # train before the three below: they read its latents
     "video-diffusion": _video_diffusion,
     "grounding-refit": _grounding_refit,                 # pick / place maps refit alone on more demonstrations
     "trajectory-classifier": _trajectory_classifier,
@@ -108,8 +89,14 @@ TRAINABLE = {
 
 def train_model(name: str, env: str, scale: str, minutes: float | None = None, workers: int = 1,
                 release: bool = False) -> TrainResult:
-    """Train model `name`; raises ValueError listing the trainable models."""
+    """Train model `name` resumably and, with `release`, release it where `TrainedModel.releasable`;
+    raises ValueError listing the trainable models."""
     if name not in TRAINABLE:
         raise ValueError(f"unknown model {name!r}; trainable models: {', '.join(TRAINABLE)}")
     get_scale(scale)
-    return TRAINABLE[name](env, scale, minutes, workers, release)
+    model, inputs = TRAINABLE[name](env, scale)
+    cfg = model.config(env, scale)
+    result = model.train(cfg, *inputs, minutes=minutes, workers=workers)
+    if release and model.releasable(result, scale):
+        model.release(env, cfg, result, *inputs)
+    return result

@@ -3,16 +3,23 @@ import pytest
 from hip_lite.envs import get_domain
 
 
-@pytest.fixture(scope="session")
-def paint_block():
-    return get_domain("paint-block")
+def domain_fixtures(env: str, domain_name: str, env_name: str):
+    """Two fixtures for the domain `env`: the domain itself (`domain_name`, one per session) and a fresh
+    environment of it for each test (`env_name`), closed afterwards."""
+    @pytest.fixture(scope="session", name=domain_name)
+    def domain():
+        return get_domain(env)
+
+    @pytest.fixture(name=env_name)
+    def environment():
+        with get_domain(env).make_env() as made:
+            yield made
+    return domain, environment
 
 
-@pytest.fixture()
-def paint_env(paint_block):
-    env = paint_block.make_env()
-    yield env
-    env.close()
+paint_block, paint_env = domain_fixtures("paint-block", "paint_block", "paint_env")
+arrange, arrange_env = domain_fixtures("object-arrange", "arrange", "arrange_env")
+kitchen, kitchen_env = domain_fixtures("kitchen-tasks", "kitchen", "kitchen_env")
 
 
 @pytest.fixture()

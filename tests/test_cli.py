@@ -53,6 +53,7 @@ def test_demo_writes_a_gif(tmp_path):
     assert gif.read_bytes()[:6] == b"GIF89a" and "success: 1.00" in out.stdout
 
 
+@pytest.mark.slow
 def test_demo_runs_hip_by_default(tmp_path):
     gif = tmp_path / "demo.gif"
     out = run_cli("demo", "--env", "kitchen-tasks", "--out", str(gif))

@@ -6,12 +6,13 @@ import pytest
 import torch
 
 from hip_lite.core.cache import ArtifactCache, artifact_key, source_hash
-from hip_lite.planners.evaluation import mean_and_stderr, percent_mean_and_stderr
 from hip_lite.core.figures import figures_dir, load_provenance, load_result, save_figure, save_result
 from hip_lite.core.scales import get_scale
 from hip_lite.core.seeding import set_seed
 from hip_lite.core.training import TrainLog, released_run, train_resumable
 from hip_lite.core.weights import WeightsError, load_weights, save_weights, weights_info
+from hip_lite.planners.evaluation import completion_after, mean_and_stderr, percent_mean_and_stderr
+from hip_lite.report import results
 
 
 def test_cache_builds_once_then_reuses(tmp_path):
@@ -169,8 +170,6 @@ def test_mean_and_stderr_over_seeds():
 
 
 def test_completion_after_counts_each_plan_by_the_one_before_it():
-    from hip_lite.planners.evaluation import completion_after
-
     reports = [{"results": [{"completed": [True, False, False, True]}, {"completed": [False]}]},
                {"results": [{"completed": [True, True]}]}]
     assert completion_after(reports) == {"first plan": (2, 3), "after a completed plan": (1, 2),
@@ -178,14 +177,11 @@ def test_completion_after_counts_each_plan_by_the_one_before_it():
 
 
 def test_committed_hip_summary_is_in_percent_beside_the_papers_numbers(monkeypatch):
-    from hip_lite.planners import evaluation
-    from hip_lite.core import figures
-
     result = {"success": {"hip": {"seen": [0.9, 1.0, 0.8], "unseen": [0.5, 0.5, 0.5]},
                           "hip-no-refinement": {"unseen": [0.1, 0.2, 0.3]}}, "failure_causes": {}}
-    monkeypatch.setattr(figures, "load_result", lambda name, scale="full":
+    monkeypatch.setattr(results, "load_result", lambda name, scale="full":
                         result if name == "hip_kitchen-tasks" and scale == "full" else None)
-    rows = evaluation.committed_summary(["paint-block", "kitchen-tasks"])
+    rows = results.hip_summary(["paint-block", "kitchen-tasks"])
     assert [(r["env"], r["planner"]) for r in rows] == [("kitchen-tasks", "hip"), ("kitchen-tasks", "hip-no-refinement")]
     assert rows[0]["seen"] == pytest.approx((90.0, 10 / np.sqrt(3))) and rows[0]["unseen"] == (50.0, 0.0)
     assert rows[0]["paper_unseen"] == (83.5, 10.2)

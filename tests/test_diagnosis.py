@@ -1,12 +1,12 @@
 """Failure diagnosis: each cause is found when it is the one planted."""
 import numpy as np
 
+from hip_lite.core.scales import FRAMES_PER_SUBGOAL as T
+from hip_lite.envs.oracle import oracle_states
+from hip_lite.envs.robot import actions_from_states
+from hip_lite.planners import OraclePlanner, SubgoalPlan
 from hip_lite.planners.diagnosis import DiagnosedPlanner, failure_cause
 from hip_lite.planners.episodes import run_episode
-from hip_lite.envs.oracle import oracle_states
-from hip_lite.planners import OraclePlanner, SubgoalPlan
-from hip_lite.envs.robot import actions_from_states
-from hip_lite.core.scales import FRAMES_PER_SUBGOAL as T
 
 
 class StandStill(OraclePlanner):

@@ -1,20 +1,24 @@
 """The grounding head of the video model: its labels, its maps, that it can learn, the grown model, and
 the released snapshots of its training run."""
-import numpy as np
-import torch
-
-from hip_lite.visual import grounding
-from hip_lite.visual import video_diffusion
-from hip_lite.envs import get_domain
-from hip_lite.envs.oracle import oracle_states
-from hip_lite.core.scales import FRAMES_PER_SUBGOAL
 from dataclasses import replace
 from types import SimpleNamespace
 
+import numpy as np
+import pytest
+import torch
+
 from hip_lite.core.cache import ArtifactCache
+from hip_lite.core.scales import FRAMES_PER_SUBGOAL
 from hip_lite.core.training import TrainLog
-from hip_lite.visual.video_diffusion import (CODE_VERSION, DiffusionConfig, VideoDiffusion, _grown_from_ungrounded, _identity, grow,
-                                      release_snapshots, snapshots)
+from hip_lite.envs import get_domain
+from hip_lite.envs.oracle import oracle_states
+from hip_lite.models import train_model
+from hip_lite.task import language
+from hip_lite.visual import grounding, grounding_refit, video_diffusion
+from hip_lite.visual import video_planner as vp
+from hip_lite.visual.noise_model import CODE_VERSION, DiffusionConfig, VideoDiffusion, identity
+from hip_lite.visual.snapshots import release_snapshots, snapshots
+from hip_lite.visual.video_diffusion import _grown_from_ungrounded, grow
 
 
 def _chebyshev(a: int, b: int) -> int:
@@ -105,9 +109,9 @@ class _Stub(torch.nn.Module):
 
 def test_ungrounded_identity_is_that_of_the_first_releases():
     Stub = _Stub
-    plain = _identity(DiffusionConfig(grounding_heads=0), Stub(), Stub())
+    plain = identity(DiffusionConfig(grounding_heads=0), Stub(), Stub())
     assert "grounding_heads" not in plain and "grounding_weight" not in plain
-    assert _identity(DiffusionConfig(), Stub(), Stub())["grounding_heads"] == 4
+    assert identity(DiffusionConfig(), Stub(), Stub())["grounding_heads"] == 4
 
 
 def test_a_grounded_run_grows_only_where_the_ungrounded_one_left_budget(tmp_path, monkeypatch):
@@ -116,7 +120,7 @@ def test_a_grounded_run_grows_only_where_the_ungrounded_one_left_budget(tmp_path
     cfg = DiffusionConfig(width=16, heads=2, steps=100)
     plain = VideoDiffusion(replace(cfg, grounding_heads=0), latent_channels=4, text_dim=8)
     log = TrainLog(list(range(100)), [1.0] * 100, [0.0] * 100)
-    cache.save("video_diffusion", _identity(replace(cfg, grounding_heads=0), ae, lm), CODE_VERSION,
+    cache.save("video_diffusion", identity(replace(cfg, grounding_heads=0), ae, lm), CODE_VERSION,
                {"model": plain.state_dict(), "log": log})
     data = lambda: {"first": torch.randn(8, 4, 40, 16), "tokens": torch.randn(8, 12, 8),
                     "mask": torch.ones(8, 12, dtype=torch.bool), "cells": torch.randint(0, 192, (8, 2))}
@@ -135,9 +139,9 @@ def test_released_snapshots_stand_in_for_a_lost_training_cache(isolated_outputs)
     for step in (50, 100, 150, 200):
         torch.manual_seed(step)
         state = {k: v for k, v in VideoDiffusion(cfg, 4, 8).state_dict().items() if not k.startswith("net.")}
-        cache.save("video_diffusion.snapshot", {**_identity(cfg, ae, lm), "step": step}, CODE_VERSION, state)
-    assert release_snapshots(cfg, ae, lm, cache, every=100) == [100, 200]
-    assert release_snapshots(cfg, ae, lm, cache, every=100) == []         # nothing twice
+        cache.save("video_diffusion.snapshot", {**identity(cfg, ae, lm), "step": step}, CODE_VERSION, state)
+    assert release_snapshots(video_diffusion.MODEL, cfg, ae, lm, cache, every=100) == [100, 200]
+    assert release_snapshots(video_diffusion.MODEL, cfg, ae, lm, cache, every=100) == []         # nothing twice
     assert sorted(snapshots(cfg, ae, lm, cache)) == [50, 100, 150, 200]
     fresh = snapshots(cfg, ae, lm, ArtifactCache(isolated_outputs / "another machine"))
     assert sorted(fresh) == [100, 200]
@@ -175,13 +179,11 @@ def test_given_maps_reach_the_noise_model_in_place_of_its_heads():
     assert not torch.allclose(model.ema(z, k, first, text, mask, own.roll(17, -1)), plain)
 
 
+@pytest.mark.slow
 def test_the_released_planner_reads_the_refit_pick_and_place_maps():
     """Paint-block's released planner takes its pick and place maps from the refit pixel head and the
     free ones from the video model's head; kitchen-tasks has no refit and keeps its own."""
-    from hip_lite.visual import grounding_refit
-    from hip_lite.visual import video_planner as vp
-
-    planner = vp.VideoPlanner.released("paint-block")
+    planner = vp.VideoPlanner.released("paint-block", language.load_released())
     assert isinstance(planner.pick_place_head, grounding.PixelGroundingHead)
     domain = get_domain("paint-block")
     with domain.make_env() as env:
@@ -195,9 +197,8 @@ def test_the_released_planner_reads_the_refit_pick_and_place_maps():
     assert grounding_refit.load_released("kitchen-tasks", planner.tokens.lm) is None
 
 
+@pytest.mark.slow
 def test_the_refit_runs_at_ci_scale(tmp_path, monkeypatch, capsys):
-    from hip_lite.models import train_model
-
     monkeypatch.setenv("HIP_LITE_CACHE", str(tmp_path))     # the released weights it starts from stay in view
     result = train_model("grounding-refit", "paint-block", "ci")
     assert result.done and result.log.steps_done == 100

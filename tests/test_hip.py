@@ -1,8 +1,15 @@
 """HiP end to end with the released paint-block models: the planners run and time every component."""
+import numpy as np
 import pytest
 
+from hip_lite.core.timing import Timer
+from hip_lite.envs import get_domain
+from hip_lite.planners import make_planner
 from hip_lite.planners.evaluation import evaluate
-from hip_lite.planners import HiPPlanner
+from hip_lite.planners.hip import HiPPlanner
+from hip_lite.visual.video_planner import BestOfK
+
+pytestmark = pytest.mark.slow      # every test here loads the released models
 
 
 def test_unknown_subgoal_source_is_refused():
@@ -17,18 +24,16 @@ def test_unknown_subgoal_source_is_refused():
 ])
 def test_hip_planners_run_one_episode(planner, components):
     report = evaluate("paint-block", planner, "unseen", tasks=1, scale="ci")
-    assert report["planner"] == planner and 0.0 <= report["success_rate"] <= 1.0
+    episode = report["results"][0]
+    assert report["planner"] == planner and report["success_rate"] == episode["success"]
     assert components <= set(report["timing"])
-    assert report["results"][0]["subgoals"], "the planner proposed no subgoal"
+    assert episode["subgoals"], "the planner proposed no subgoal"
+    # one video plan and one action plan per subgoal it chose, one completion verdict each
+    assert report["timing"]["visual_planning"]["calls"] == report["timing"]["action_planning"]["calls"] \
+        == len(episode["subgoals"]) == len(episode["completed"]) == report["subgoals_attempted"]
 
 
 def test_best_of_8_plans_one_subgoal_from_eight_samples():
-    import numpy as np
-    from hip_lite.envs import get_domain
-    from hip_lite.planners import make_planner
-    from hip_lite.core.timing import Timer
-    from hip_lite.visual.video_planner import BestOfK
-
     planner = make_planner("hip-best-of-8", "paint-block")
     assert isinstance(planner.video, BestOfK) and planner.video.candidates == 8
     domain = get_domain("paint-block")

@@ -1,15 +1,18 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
 
-from hip_lite.core.cache import ArtifactCache
 from hip_lite.action.encoders import EncoderConfig, make_encoder
 from hip_lite.action.inverse_dynamics import (InverseDynamics, inverse_dynamics_config, state_errors,
                                        train_inverse_dynamics)
-from hip_lite.envs.oracle import oracle_states
-from hip_lite.planners import make_planner
-from hip_lite.envs.robot import actions_from_states
+from hip_lite.core.cache import ArtifactCache
 from hip_lite.core.weights import WeightsError
+from hip_lite.envs.datasets import load_dataset
+from hip_lite.envs.oracle import oracle_states
+from hip_lite.envs.robot import actions_from_states
+from hip_lite.planners import make_planner
 
 
 @pytest.mark.parametrize("kind", ["resnet", "vit"])
@@ -24,34 +27,41 @@ def test_unknown_encoder():
         make_encoder(EncoderConfig(kind="mlp"))
 
 
-def test_predicted_states_and_actions_have_paper_shapes():
+@pytest.mark.parametrize("suction_mean,held", [(1.4, True), (0.3, False)])
+def test_predictions_are_unstandardised_and_actions_follow_the_papers_semantics(suction_mean, held):
+    """A zero head predicts the training mean in robot units (the suction clipped to [0, 1]); a bias moves a
+    joint by bias x std; actions are consecutive differences with the suction thresholded at 0.5."""
     model = InverseDynamics(inverse_dynamics_config("paint-block", "resnet", "ci"))
+    mean = torch.tensor([0.1, -0.2, 0.3, 0.0, 0.5, -0.6, suction_mean])
+    with torch.no_grad():
+        model.head.weight.zero_()
+        model.head.bias.zero_()
+        model.head.bias[1] = 0.5
+        model.state_mean.copy_(mean)
+        model.state_std.fill_(2.0)
     frames = np.random.default_rng(0).integers(0, 255, (16, 48, 64, 3), dtype=np.uint8)
     states, actions = model.predict_states(frames), model.predict_actions(frames)
-    assert states.shape == (16, 7) and actions.shape == (15, 7)
-    assert set(np.unique(actions[:, 6])) <= {0.0, 1.0} and (0 <= states[:, 6]).all() and (states[:, 6] <= 1).all()
+    expected = mean[:6].numpy() + np.array([0, 1.0, 0, 0, 0, 0])
+    assert states.shape == (16, 7) and np.allclose(states[:, :6], expected, atol=1e-6)
+    assert np.allclose(states[:, 6], min(suction_mean, 1.0))
+    assert actions.shape == (15, 7) and np.allclose(actions[:, :6], 0.0, atol=1e-6)
+    assert (actions[:, 6] == float(held)).all()
 
 
 def test_short_training_beats_the_mean_state_and_resumes(tmp_path):
     cache = ArtifactCache(tmp_path)
     cfg = inverse_dynamics_config("paint-block", "resnet", "ci")
-    from dataclasses import replace
-
     cfg = replace(cfg, train_tasks=2, steps=60, batch_size=32)
     partial = train_inverse_dynamics(cfg, minutes=0.0, cache=cache)     # stops after one step, checkpointed
     assert not partial.done and len(partial.log.steps) == 1
     result = train_inverse_dynamics(cfg, cache=cache)                   # resumes from the checkpoint
     assert result.done and result.log.steps[0] == 0 and result.log.steps[-1] == 59
     assert result.log.smoothed(10)[-1] < 0.7 * result.log.smoothed(10)[0]
-    from hip_lite.envs.datasets import load_dataset
-
     errors = state_errors(result.model, load_dataset("paint-block", 2, cache=cache))
     assert errors["state_mse"] < errors["mean_state_mse"]
 
 
 def test_resumed_training_equals_uninterrupted_training(tmp_path):
-    from dataclasses import replace
-
     cfg = replace(inverse_dynamics_config("paint-block", "resnet", "ci"), train_tasks=1, steps=6, batch_size=8,
                   encoder=EncoderConfig(width=8, depth=2, feature_dim=16))
     straight = train_inverse_dynamics(cfg, cache=ArtifactCache(tmp_path / "a"))

@@ -4,29 +4,16 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from hip_lite.envs.bullet import p
-from hip_lite.envs import get_domain
 from hip_lite.envs import kitchen_parts as parts
+from hip_lite.envs.bullet import p
 from hip_lite.envs.kitchen_tasks import (JOINT_GOALS, KETTLE_MOVED, SUBTASK_SPLITS, SUBTASKS, kitchen_images,
                                          split_of_subtasks)
-from hip_lite.planners.episodes import run_episode
 from hip_lite.envs.oracle import oracle_states
-from hip_lite.planners import OraclePlanner
 from hip_lite.envs.robot import actions_from_states
+from hip_lite.planners import OraclePlanner
+from hip_lite.planners.episodes import run_episode
 
 MECHANISMS = [s for s in SUBTASKS if s != "move kettle"]
-
-
-@pytest.fixture(scope="module")
-def kitchen():
-    return get_domain("kitchen-tasks")
-
-
-@pytest.fixture()
-def kitchen_env(kitchen):
-    env = kitchen.make_env()
-    yield env
-    env.close()
 
 
 def _task_with(kitchen, subtasks, completed=None, seed=0):

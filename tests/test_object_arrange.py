@@ -4,24 +4,11 @@ import re
 import numpy as np
 import pytest
 
-from hip_lite.envs.bullet import p
-from hip_lite.envs import get_domain
 from hip_lite.envs import object_catalogue as cat
+from hip_lite.envs.bullet import p
 from hip_lite.envs.object_arrange import BOX_FLOOR, DIRTY, catalogue_images, split_of_targets
-from hip_lite.planners.episodes import run_episode
 from hip_lite.planners import OraclePlanner
-
-
-@pytest.fixture(scope="module")
-def arrange():
-    return get_domain("object-arrange")
-
-
-@pytest.fixture()
-def arrange_env(arrange):
-    env = arrange.make_env()
-    yield env
-    env.close()
+from hip_lite.planners.episodes import run_episode
 
 
 def _put(env, name, xy, z_above_floor=0.0):

@@ -5,8 +5,8 @@ import pytest
 
 from hip_lite.envs import get_domain
 from hip_lite.envs.paint_block import COLOR_SPLITS, COLORS, LEFT
-from hip_lite.planners.episodes import run_episode
 from hip_lite.planners import OraclePlanner
+from hip_lite.planners.episodes import run_episode
 
 
 def test_color_splits_are_disjoint_and_cover_all_triples():
@@ -163,13 +163,18 @@ def test_swapped_relation_is_not_success(paint_block, paint_env):
 
 
 def test_every_proposable_subgoal_is_executable_or_a_clear_error(paint_block, paint_env):
+    """Each candidate has waypoints or says why it cannot be carried out; the plan's next subgoal has them."""
     for task in paint_block.sample_tasks("unseen", 6, 3):
         paint_env.reset(task)
+        executable = []
         for subgoal in paint_block.candidate_subgoals(paint_block.goal_text(task)):
             try:
                 assert len(paint_env.subgoal_waypoints(subgoal)) == 6
             except ValueError as err:
                 assert "cannot be carried out" in str(err)
+            else:
+                executable.append(subgoal)
+        assert paint_env.next_subgoal() in executable
 
 
 @pytest.mark.parametrize("subgoal", ["place white block on cyan bowl", "place red block on brown block",

@@ -4,11 +4,12 @@ import numpy as np
 import pytest
 import torch
 
-from hip_lite.task import language
-from hip_lite.task import subgoal_classifier as tp
 from hip_lite.core.cache import ArtifactCache
 from hip_lite.envs import get_domain
 from hip_lite.envs.base import words
+from hip_lite.envs.datasets import OracleDataset, load_dataset
+from hip_lite.task import language, proposer
+from hip_lite.task import subgoal_classifier as tp
 
 
 @pytest.fixture(scope="module")
@@ -52,16 +53,26 @@ def test_lm_training_lowers_the_loss(small_lm_run):
 
 @pytest.mark.parametrize("decoding", ["top", "sample"])
 def test_proposer_returns_distinct_well_formed_subgoals_deterministically(small_lm, paint_block, decoding):
-    proposer = tp.LMProposer(small_lm, "paint-block", decoding=decoding)
+    lm_proposer = proposer.LMProposer(small_lm, "paint-block", decoding=decoding)
     goal = paint_block.goal_text(paint_block.sample_tasks("unseen", 1, 0)[0])
-    first = proposer.propose(goal, 6, np.random.default_rng(3))
-    assert first == proposer.propose(goal, 6, np.random.default_rng(3))
+    first = lm_proposer.propose(goal, 6, np.random.default_rng(3))
+    assert first == lm_proposer.propose(goal, 6, np.random.default_rng(3))
     assert 3 <= len(first) == len(set(first)) <= 6
     for w in first:
         paint_block.parse_subgoal(w)             # raises on a malformed one
-    assert proposer.samples > 0 and 0 <= proposer.malformed <= proposer.samples
+    # every text of both calls is counted: a first round of 4 x M samples each, or the found and the rejected
+    assert lm_proposer.samples >= 2 * (4 * 6 if decoding == "sample" else len(first))
     allowed = set(words(goal)) | set(paint_block.subgoal_words)
     assert all(set(words(w)) <= allowed for w in first)   # copy-constrained decoding
+
+
+def test_proposer_counts_what_the_search_turned_down_as_malformed(small_lm, paint_block):
+    lm_proposer = proposer.LMProposer(small_lm, "paint-block")
+    goal = paint_block.goal_text(paint_block.sample_tasks("unseen", 1, 0)[0])
+    lm_proposer.propose(goal, 6, np.random.default_rng(0))
+    found, rejected = small_lm.most_likely(goal, 6, lm_proposer.allowed_words(goal),
+                                           accept=lambda w: lm_proposer.acceptable(goal, w))
+    assert (lm_proposer.samples, lm_proposer.malformed) == (len(found) + rejected, rejected)
 
 
 def test_most_likely_is_the_exact_top_k(small_lm):
@@ -91,10 +102,10 @@ def test_most_likely_is_the_exact_top_k(small_lm):
 
 def test_copied_phrases_must_be_phrases_of_the_goal():
     goal, grammar = "place blue ball, olive gadget, black ball, and soccer ball in brown box", get_domain("object-arrange").subgoal_words
-    assert tp.copies_goal_phrases(goal, "place black ball in blue box", grammar)
-    assert tp.copies_goal_phrases(goal, "place olive gadget in brown box", grammar)
-    assert not tp.copies_goal_phrases(goal, "place black gadget in blue box", grammar)   # spliced from two names
-    assert not tp.copies_goal_phrases("move kettle, turn on light", "turn on kettle", ())
+    assert proposer.copies_goal_phrases(goal, "place black ball in blue box", grammar)
+    assert proposer.copies_goal_phrases(goal, "place olive gadget in brown box", grammar)
+    assert not proposer.copies_goal_phrases(goal, "place black gadget in blue box", grammar)   # spliced from two names
+    assert not proposer.copies_goal_phrases("move kettle, turn on light", "turn on kettle", ())
 
 
 def test_constrained_sampling_writes_only_allowed_words(small_lm, paint_block):
@@ -135,19 +146,17 @@ def test_classifier_shapes_masking_and_order_equivariance(kind, readout):
 
 
 def test_coverage_counts_the_correct_subgoal(paint_block, tmp_path):
-    class Perfect(tp.SubgoalProposer):
+    class Perfect(proposer.SubgoalProposer):
         def propose(self, goal, M, rng):
             return paint_block.candidate_subgoals(goal)[:M]
 
-    class Blind(tp.SubgoalProposer):
+    class Blind(proposer.SubgoalProposer):
         def propose(self, goal, M, rng):
             return ["place white block in red bowl"]
 
-    from hip_lite.envs.datasets import load_dataset
-
     data = load_dataset("paint-block", 2, cache=ArtifactCache(tmp_path))
-    assert tp.coverage(Perfect(), data, 6, np.random.default_rng(0)) == 1.0
-    assert tp.coverage(Blind(), data, 6, np.random.default_rng(0)) < 0.5
+    assert proposer.coverage(Perfect(), data, 6, np.random.default_rng(0)) == 1.0
+    assert proposer.coverage(Blind(), data, 6, np.random.default_rng(0)) < 0.5
 
 
 def test_candidates_read_in_context_of_the_goal(small_lm):
@@ -167,10 +176,10 @@ def test_unknown_readout_is_named():
 
 def test_later_config_fields_leave_older_identities_alone(small_lm):
     cfg = tp.classifier_config("paint-block", "full")
-    plain = tp._identity(cfg, small_lm, tp.make_classifier(cfg, 4, 4))
+    plain = tp._identity(cfg, tp.make_classifier(cfg, 4, 4), small_lm)
     assert "readout" not in plain and "mirror" not in plain      # the released paint-block f_phi still loads
     cfg = tp.classifier_config("object-arrange", "full")
-    oa = tp._identity(cfg, small_lm, tp.make_classifier(cfg, 4, 4))
+    oa = tp._identity(cfg, tp.make_classifier(cfg, 4, 4), small_lm)
     assert oa["readout"] == "decoder" and oa["mirror"] is True and "frame_encoder" in oa
 
 
@@ -194,8 +203,6 @@ def test_mirrored_images_are_flips_of_the_originals():
 
 
 def test_goal_order_rule_reads_only_positions_in_the_goal():
-    from hip_lite.envs.datasets import OracleDataset
-
     goal = "place red mug, toy car, green cylinder, and teddy bear in brown box"
     assert tp.goal_pattern(goal, "place toy car in blue box") == (0, 3, 4, 10, "blue", 12)
     other = "place teddy bear, red mug, toy car, and green cylinder in brown box"

@@ -1,13 +1,25 @@
 """Visual planning: tri-plane shapes, the noise schedule, guidance, g_psi's corruption, the FVD-proxy."""
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
 
-from hip_lite.visual import diffusion
+from hip_lite.action import inverse_dynamics
+from hip_lite.core.weights import WeightsError
+from hip_lite.envs import get_domain
+from hip_lite.report import results
+from hip_lite.task import language
+from hip_lite.task.video_likelihood import elbo_choice
+from hip_lite.visual import diffusion, noise_model, video_diffusion
+from hip_lite.visual import plan_evaluation as pe
+from hip_lite.visual import trajectory_classifier as tc
+from hip_lite.visual import video_autoencoder as vae
+from hip_lite.visual import video_planner as vp
+from hip_lite.visual.noise_model import DiffusionConfig, VideoDiffusion
 from hip_lite.visual.trajectory_classifier import TrajectoryClassifier, TrajectoryClassifierConfig, swap_neighbours
 from hip_lite.visual.video_autoencoder import (AutoencoderConfig, TriplaneAutoencoder, autoencoder_config, foreground_weights,
-                                        reconstruction_loss, to_unit)
-from hip_lite.visual.video_diffusion import DiffusionConfig, VideoDiffusion
+                                               reconstruction_loss, to_unit)
 from hip_lite.visual.video_metrics import frechet_distance
 
 
@@ -135,7 +147,7 @@ def test_noise_model_shapes_and_null_text():
 
 
 def test_the_video_model_flushes_denormal_floats():
-    # set on importing video_diffusion (above): a confident grounding map's denormals slow a CPU 1.5x
+    # set on importing visual.noise_model (above): a confident grounding map's denormals slow a CPU 1.5x
     assert (torch.tensor([1e-39]) * 1.0).item() == 0.0
     assert (torch.tensor([1e-37]) * 1.0).item() > 0.0
 
@@ -164,43 +176,38 @@ def test_frechet_distance():
     assert frechet_distance(a, a + np.array([3.0, 0, 0, 0])) == pytest.approx(9.0, rel=1e-6)
 
 
+@pytest.mark.slow
 def test_grasp_errors_of_the_oracles_own_trajectories():
     """The oracle's videos as plans pick and place where the oracle does (to the inverse dynamics'
     precision) at a block's height; another case's trajectory misses; a still video never uses the suction."""
-    from hip_lite.action import inverse_dynamics
-    from hip_lite.visual import video_planner as vp
-
-    cases = vp.unseen_subgoal_cases("paint-block", 2)
+    cases = pe.unseen_subgoal_cases("paint-block", 2)
     model = inverse_dynamics.load_released("paint-block", "resnet")
-    oracle = vp.grasp_errors("paint-block", cases, np.stack([c.oracle_video for c in cases]), model)
+    oracle = pe.grasp_errors("paint-block", cases, np.stack([c.oracle_video for c in cases]), model)
     assert oracle["suction_used"] == 1.0 and oracle["pick_cm"] < 1.0 and oracle["place_cm"] < 1.0
     # a block's top is 4 cm above the table, a little higher in a bowl; the plan is the oracle here
     assert 3.5 < oracle["oracle_pick_height_cm"] < 6.5
     assert abs(oracle["pick_height_cm"] - oracle["oracle_pick_height_cm"]) < 0.5
     assert oracle["shuffled"]["pick_cm"] > 5.0
     still = np.stack([np.repeat(c.observation[None], len(c.oracle_video), 0) for c in cases])
-    frozen = vp.grasp_errors("paint-block", cases, still, model)
+    frozen = pe.grasp_errors("paint-block", cases, still, model)
     assert frozen["suction_used"] == 0.0 and np.isnan(frozen["pick_cm"]) and np.isnan(frozen["pick_height_cm"])
 
 
+@pytest.mark.slow
 def test_follow_plans_outcomes():
     """The oracle's own videos achieve every subgoal; a still video holds nothing; p_psi following the
     video of another case from this start holds the wrong object or nothing (never succeeds by chance here)."""
-    from hip_lite.action import inverse_dynamics
-    from hip_lite.visual import video_planner as vp
-
-    cases = vp.unseen_subgoal_cases("paint-block", 2)
+    cases = pe.unseen_subgoal_cases("paint-block", 2)
     model = inverse_dynamics.load_released("paint-block", "resnet")
     truths = np.stack([c.oracle_video for c in cases])
-    assert vp.outcome_fractions(vp.follow_plans("paint-block", cases, truths, model))["done"] == 1.0
+    assert pe.outcome_fractions(pe.follow_plans("paint-block", cases, truths, model))["done"] == 1.0
     still = np.stack([np.repeat(c.observation[None], len(c.oracle_video), 0) for c in cases])
-    assert set(vp.follow_plans("paint-block", cases, still, model)) == {"no grasp"}
-    swapped = vp.follow_plans("paint-block", cases, truths[::-1], model)
-    assert "done" not in set(swapped) and set(swapped) <= set(vp.OUTCOMES)
+    assert set(pe.follow_plans("paint-block", cases, still, model)) == {"no grasp"}
+    swapped = pe.follow_plans("paint-block", cases, truths[::-1], model)
+    assert "done" not in set(swapped) and set(swapped) <= set(pe.OUTCOMES)
 
 
 def test_map_log_likelihood_peaks_at_the_cell_centre():
-    from hip_lite.visual import video_planner as vp
 
     maps = np.zeros((2, 12, 16))
     maps[0, 3, 5] = maps[1, 10, 0] = 1.0
@@ -211,13 +218,12 @@ def test_map_log_likelihood_peaks_at_the_cell_centre():
     assert vp.map_log_likelihood(maps[:1], centre(9, 12)[None]) < -20
 
 
+@pytest.mark.slow
 def test_best_of_one_is_the_plain_sampler_and_scores_need_suction():
-    from hip_lite.action import inverse_dynamics
-    from hip_lite.visual import video_planner as vp
 
-    planner = vp.VideoPlanner.released("paint-block")
+    planner = vp.VideoPlanner.released("paint-block", language.load_released())
     idm = inverse_dynamics.load_released("paint-block", "resnet")
-    cases = vp.unseen_subgoal_cases("paint-block", 1)[:2]
+    cases = pe.unseen_subgoal_cases("paint-block", 1)[:2]
     obs, subgoals = np.stack([c.observation for c in cases]), [c.subgoal for c in cases]
     plain = planner.plan(obs, subgoals, seed=3, steps=5)
     assert np.array_equal(vp.BestOfK(planner, idm, "paint-block", 1).plan(obs, subgoals, seed=3, steps=5), plain)
@@ -229,90 +235,78 @@ def test_best_of_one_is_the_plain_sampler_and_scores_need_suction():
     assert np.isneginf(scores[:, 0]).all() and np.isfinite(scores[:, 1]).all()
 
 
+@pytest.mark.slow
 def test_selection_study_bounds_and_chosen_plans():
     """Among k candidates, the chosen plan succeeds no more often than "any of k", which never falls as k
     grows; with one candidate all three agree; the chosen plans are `BestOfK.plan`'s (same seeds)."""
-    from hip_lite.action import inverse_dynamics
-    from hip_lite.visual import video_planner as vp
-
-    planner = vp.VideoPlanner.released("paint-block")
+    planner = vp.VideoPlanner.released("paint-block", language.load_released())
     idm = inverse_dynamics.load_released("paint-block", "resnet")
-    cases = vp.unseen_subgoal_cases("paint-block", 1)[:2]
+    cases = pe.unseen_subgoal_cases("paint-block", 1)[:2]
     selector = vp.BestOfK(planner, idm, "paint-block", 2)
-    study = vp.selection_study(selector, "paint-block", cases, idm, batch=1, seed=5, steps=5)
+    study = pe.selection_study(selector, "paint-block", cases, idm, batch=1, seed=5, steps=5)
     assert sorted(study["by_k"]) == [1, 2] and study["done"].shape == (2, 2)
     one, two = study["by_k"][1], study["by_k"][2]
     assert one["selected"] == one["any"] == one["single"]
     assert two["selected"] <= two["any"] and two["single"] <= two["any"] and one["any"] <= two["any"]
-    chosen = vp.plan_cases(selector, cases, batch=1, seed=5, steps=5)[0]
+    chosen = pe.plan_cases(selector, cases, batch=1, seed=5, steps=5)[0]
     assert np.array_equal(study["plans"], chosen)
 
 
+@pytest.mark.slow
 def test_elbo_choice_does_not_depend_on_the_candidates_order():
     """All candidates of a video share the same noise draws, so the winner is a property of the texts."""
-    from hip_lite.visual import video_planner as vp
-    from hip_lite.envs import get_domain
-
-    planner = vp.VideoPlanner.released("paint-block")
-    cases = vp.unseen_subgoal_cases("paint-block", 1)[:2]
+    planner = vp.VideoPlanner.released("paint-block", language.load_released())
+    cases = pe.unseen_subgoal_cases("paint-block", 1)[:2]
     videos = np.stack([c.oracle_video for c in cases])
     domain = get_domain("paint-block")
     candidates = [domain.candidate_subgoals(domain.goal_text(c.task)) for c in cases]
-    chosen = vp.elbo_choice(planner, videos, candidates, draws=4)
-    flipped = vp.elbo_choice(planner, videos, [c[::-1] for c in candidates], draws=4)
+    chosen = elbo_choice(planner, videos, candidates, draws=4)
+    flipped = elbo_choice(planner, videos, [c[::-1] for c in candidates], draws=4)
     assert [c[i] for c, i in zip(candidates, chosen)] == [c[::-1][i] for c, i in zip(candidates, flipped)]
-    same = vp.elbo_choice(planner, videos[:1], [[candidates[0][0]] * 3], draws=4)
+    same = elbo_choice(planner, videos[:1], [[candidates[0][0]] * 3], draws=4)
     assert same.tolist() == [0]   # equal texts tie; the first wins
 
 
 def test_a_full_scale_notebook_refuses_a_part_trained_video_model(monkeypatch):
     """Notebook 03 at full scale evaluates finished models: one released below its step budget is a clear
     error naming the command that trains it on, not hours of training inside the notebook."""
-    from hip_lite.visual import video_diffusion as vd
-    from hip_lite.core.weights import WeightsError
-
-    done = vd.released_steps("object-arrange")
-    monkeypatch.setitem(vd.FULL_STEPS, "object-arrange", done)
-    vd.require_released("object-arrange")
-    monkeypatch.setitem(vd.FULL_STEPS, "object-arrange", done + 1000)
+    done = video_diffusion.released_steps("object-arrange")
+    monkeypatch.setitem(noise_model.FULL_STEPS, "object-arrange", done)
+    video_diffusion.require_released("object-arrange")
+    monkeypatch.setitem(noise_model.FULL_STEPS, "object-arrange", done + 1000)
     with pytest.raises(WeightsError, match="train video-diffusion --env object-arrange"):
-        vd.require_released("object-arrange")
+        video_diffusion.require_released("object-arrange")
 
 
 def test_a_curve_keeps_the_committed_points_below_its_first_step_marked_with_their_commit():
-    from hip_lite.visual import video_planner as vp
 
     committed = [{"step": 2000, "measured_at": "aaa"}, {"step": 4000}, {"step": 6000}]
     curve = [{"step": 6000, "plan_success": 0.5}, {"step": 8000}]
-    joined = vp.with_earlier_points(curve, committed, "bbb")
+    joined = results.with_earlier_points(curve, committed, "bbb")
     assert [p["step"] for p in joined] == [2000, 4000, 6000, 8000]
     assert [p.get("measured_at") for p in joined] == ["aaa", "bbb", None, None]   # this run's own points unmarked
     assert joined[2]["plan_success"] == 0.5                                        # a step measured again is this run's
-    assert vp.with_earlier_points(curve, None, None) == curve
+    assert results.with_earlier_points(curve, None, None) == curve
 
 
 def test_committed_summary_reads_each_domains_result_and_skips_missing_ones(monkeypatch):
-    from hip_lite.core import figures
-    from hip_lite.visual import video_planner as vp
 
     hip = {"plan_success": 0.5, "fvd_proxy": 0.4, "final_frame_error": 4.0}
-    result = {"cases": 100, "settings": {vp.HIP_SETTING: hip}, "shuffled_fvd_proxy": 14.0,
+    result = {"cases": 100, "settings": {pe.HIP_SETTING: hip}, "shuffled_fvd_proxy": 14.0,
               "still_final_frame_error": 4.1, "seconds_per_subgoal": {"10": 0.3, "25": 0.6},
               "paper_seconds_per_subgoal": 7.32, "training_curve": [{"step": 30000}, {"step": 32000}]}
-    monkeypatch.setattr(figures, "load_result", lambda name, scale="full":
+    monkeypatch.setattr(results, "load_result", lambda name, scale="full":
                         result if name == "visual_planning_object-arrange" and scale == "full" else None)
-    rows = vp.committed_summary(["paint-block", "object-arrange"])
+    rows = results.visual_planning_summary(["paint-block", "object-arrange"])
     assert [r["env"] for r in rows] == ["object-arrange"]
     assert rows[0]["model_steps"] == 32000 and rows[0]["seconds_per_subgoal"] == 0.6
     assert rows[0]["best_of_8"] is None and rows[0]["plan_success"] == 0.5
 
 
+@pytest.mark.slow
 def test_a_machine_without_the_training_cache_takes_the_released_autoencoder_and_g_psi(tmp_path, monkeypatch):
     """Full-scale notebooks call the train functions; on a fresh machine (empty cache) these must return the
     released models, not train them again (the object-arrange autoencoder took 104 minutes)."""
-    from hip_lite.visual import trajectory_classifier as tc
-    from hip_lite.visual import video_autoencoder as vae
-
     monkeypatch.setenv("HIP_LITE_CACHE", str(tmp_path / "cache"))
     run = vae.train_autoencoder(vae.autoencoder_config("object-arrange", "full"))
     assert run.done and run.from_release and run.log.steps_done == vae.autoencoder_config("object-arrange", "full").steps

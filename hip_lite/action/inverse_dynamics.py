@@ -12,13 +12,14 @@ import numpy as np
 import torch
 from torch import nn
 
-from hip_lite.core.cache import ArtifactCache
-from hip_lite.envs.datasets import OracleDataset, load_dataset
 from hip_lite.action.encoders import EncoderConfig, load_init, make_encoder
-from hip_lite.envs.robot import N_JOINTS, STATE_DIM, actions_from_states
+from hip_lite.core.cache import ArtifactCache
+from hip_lite.core.release import TrainedModel
 from hip_lite.core.scales import get_scale
-from hip_lite.core.training import TrainResult, released_run, train_resumable
-from hip_lite.core.weights import load_weights, save_weights
+from hip_lite.core.training import TrainResult, train_resumable
+from hip_lite.core.weights import load_weights
+from hip_lite.envs.datasets import OracleDataset, load_dataset
+from hip_lite.envs.robot import N_JOINTS, STATE_DIM, actions_from_states
 
 # The cache key's code version. Bump it when a change alters what training produces; an explicit
 # version (not a source hash) keeps hours of checkpointed training valid across unrelated edits.
@@ -44,10 +45,6 @@ def inverse_dynamics_config(env: str, encoder: str, scale: str) -> InverseDynami
     if get_scale(scale).name == "full":
         return base
     return replace(base, train_tasks=get_scale(scale).train_tasks, steps=150, batch_size=64)
-
-
-def weights_name(env: str, encoder: str) -> str:
-    return f"inverse_dynamics-{env}-{encoder}"
 
 
 class InverseDynamics(nn.Module):
@@ -105,28 +102,22 @@ def train_inverse_dynamics(cfg: InverseDynamicsConfig, minutes: float | None = N
 
     return train_resumable("inverse_dynamics", asdict(cfg), CODE_VERSION, model, make_loss, cfg.steps,
                            cfg.lr, cfg.weight_decay, cfg.seed, minutes, cache,
-                           warm_start=released_run(weights_name(cfg.env, cfg.encoder.kind), asdict(cfg)))
+                           warm_start=MODELS[cfg.encoder.kind].warm_start(asdict(cfg), cfg.env))
 
 
-def retrain_command(env: str, encoder: str) -> str:
-    return f"python -m hip_lite train inverse-dynamics-{encoder} --env {env} --scale full --release"
+def _declared(encoder: str) -> TrainedModel:
+    return TrainedModel(f"inverse-dynamics-{encoder}", f"inverse_dynamics-{{env}}-{encoder}",
+                        config=lambda env, scale: inverse_dynamics_config(env, encoder, scale), build=InverseDynamics,
+                        identity=lambda cfg, model: asdict(cfg), train=train_inverse_dynamics,
+                        full_precision=("state_mean", "state_std"))
 
 
-def release(result: TrainResult) -> None:
-    """Write a trained full-scale model to hip_lite/weights/ (fp16), its loss curve in the metadata."""
-    cfg = result.model.cfg
-    save_weights(weights_name(cfg.env, cfg.encoder.kind), result.model.state_dict(), asdict(cfg),
-                 retrain_command=retrain_command(cfg.env, cfg.encoder.kind), training_curve=result.log.curve(),
-                 full_precision=("state_mean", "state_std"),
-                 training_seconds=round(result.log.seconds[-1], 1))
+MODELS = {encoder: _declared(encoder) for encoder in ("resnet", "vit")}   # p_psi per image encoder
 
 
 def load_released(env: str, encoder: str) -> InverseDynamics:
     """The released full-scale p_psi for `env` with `encoder` (verified against the full preset)."""
-    cfg = inverse_dynamics_config(env, encoder, "full")
-    model = InverseDynamics(cfg)
-    model.load_state_dict(load_weights(weights_name(env, encoder), asdict(cfg), retrain_command(env, encoder)))
-    return model.eval()
+    return MODELS[encoder].load_released(env)
 
 
 def state_errors(model: InverseDynamics, data: OracleDataset, train_mean: np.ndarray | None = None) -> dict:

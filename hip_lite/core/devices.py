@@ -1,9 +1,11 @@
 """Torch device selection: CUDA when present, else CPU."""
+import os
+import platform
 
 
 def get_device(prefer: str | None = None):
     """Return `prefer` if given, else cuda when available, else cpu."""
-    import torch
+    import torch   # lazy: fast CLI start (provenance records import this module)
 
     if prefer is not None:
         return torch.device(prefer)
@@ -12,11 +14,8 @@ def get_device(prefer: str | None = None):
 
 def describe_device() -> str:
     """A short human-readable description of the compute device, for provenance records."""
-    import os
-    import platform
-
     try:
-        import torch
+        import torch   # lazy: fast CLI start
 
         if torch.cuda.is_available():
             return f"cuda: {torch.cuda.get_device_name(0)}"

@@ -30,7 +30,7 @@ def _one_thread_each() -> None:
     """Workers share the cores: several multi-threaded torch processes on 2 cores spin-wait badly."""
     os.environ["OMP_NUM_THREADS"] = "1"
     try:
-        import torch
+        import torch   # lazy: a simulator-only worker may run without it
     except ImportError:
         return
     torch.set_num_threads(1)

@@ -1,9 +1,9 @@
 """Scale presets: `ci` (minutes on a laptop, used by the tests) and `full` (the committed results).
 
-Each later model adds its own config dataclass with `ci` and `full` presets beside these; this
-file holds the knobs shared by every notebook.
+Each model has its own config dataclass with `ci` and `full` presets beside it; this file holds the
+knobs shared by every notebook, and how much each notebook evaluates (`NotebookSizes`).
 """
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 # T, frames (and robot states) per subgoal. The paper uses 50; the video model's latent and its
 # training time grow linearly in T (measured in notebook 00), and 16 steps still give the oracle
@@ -12,17 +12,42 @@ FRAMES_PER_SUBGOAL = 16
 
 
 @dataclass(frozen=True)
+class NotebookSizes:
+    """What each notebook evaluates at a scale, by notebook: a notebook asks its scale, never tests its name."""
+    mc_samples: int              # 01: Monte Carlo plans per goal and M
+    heldout_tasks: int           # 02: unseen tasks per domain for the held-out D_classify
+    sweep_tasks: int             # 02: the smaller training set of f_phi's accuracy-vs-data curve
+    elbo_rows: int               # 02: held-out rows the ELBO comparator chooses on
+    plan_tasks: int              # 03: unseen tasks whose every subgoal is a test case
+    sweep_cases: int             # 03: cases per guidance setting
+    trained_encoders: tuple[str, ...]   # 04: the inverse dynamics' encoders trained in the notebook
+    replay_tasks: int            # 04: unseen tasks per seed of the replay check (walked-through domain)
+    domain_replay_tasks: int     # 04: the same for each other domain
+    splits: tuple[str, ...]      # 05: the splits HiP is evaluated on
+    ablations: tuple[str, ...]   # 05: the refinement ablations (where the paper reports them)
+    one_seed: bool               # 05: the notebook's seed alone, rather than the preset's eval_seeds
+    other_domains: bool          # 05: the other domains too (at full scale each domain has its own run)
+
+
+@dataclass(frozen=True)
 class Scale:
     name: str
     train_tasks: int          # train-split tasks whose oracle executions fill the datasets
     eval_tasks: int           # tasks per split per seed in closed-loop evaluation
     eval_seeds: tuple[int, ...]
+    sizes: NotebookSizes = field(repr=False)   # repr=False: notebook 00 prints the shared knobs above
     dataset_workers: int = 1  # processes used to generate datasets
 
 
 SCALES = {
-    "ci": Scale(name="ci", train_tasks=16, eval_tasks=4, eval_seeds=(0,)),
-    "full": Scale(name="full", train_tasks=1000, eval_tasks=50, eval_seeds=(0, 1, 2), dataset_workers=2),
+    "ci": Scale(name="ci", train_tasks=16, eval_tasks=4, eval_seeds=(0,), sizes=NotebookSizes(
+        mc_samples=2_000, heldout_tasks=25, sweep_tasks=8, elbo_rows=24, plan_tasks=6, sweep_cases=8,
+        trained_encoders=("resnet",), replay_tasks=8, domain_replay_tasks=2, splits=("unseen",), ablations=(),
+        one_seed=True, other_domains=True)),
+    "full": Scale(name="full", train_tasks=1000, eval_tasks=50, eval_seeds=(0, 1, 2), dataset_workers=2, sizes=NotebookSizes(
+        mc_samples=20_000, heldout_tasks=300, sweep_tasks=125, elbo_rows=400, plan_tasks=50, sweep_cases=100,
+        trained_encoders=("resnet", "vit"), replay_tasks=50, domain_replay_tasks=50, splits=("seen", "unseen"),
+        ablations=("hip-no-visual-refinement", "hip-no-refinement"), one_seed=False, other_domains=False)),
 }
 
 

@@ -18,6 +18,7 @@ from tqdm.auto import tqdm
 
 from hip_lite.core.cache import ArtifactCache
 from hip_lite.core.parallel import progress_enabled
+from hip_lite.core.weights import WeightsError, load_weights, weights_info
 
 CHECKPOINT_EVERY_S = 120.0
 
@@ -67,14 +68,13 @@ class TrainResult:
     log: TrainLog
     done: bool       # False when --minutes ran out first; rerun to continue
     from_release: bool = False   # the released weights, taken as they are (nothing was trained)
+    record: dict = field(default_factory=dict)   # what else a release of this run records (a refit's validation)
 
 
 def released_run(weights: str, identity: Any) -> Callable[[], tuple[dict, TrainLog] | None]:
     """A `warm_start` for train_resumable: the released weights `weights`, with their loss curve as
     the log, when they were trained with exactly this `identity`; None otherwise."""
     def warm() -> tuple[dict, TrainLog] | None:
-        from hip_lite.core.weights import WeightsError, load_weights, weights_info
-
         try:
             state = load_weights(weights, identity)
         except WeightsError:

@@ -46,7 +46,7 @@ def save_weights(name: str, state_dict: dict, config: Any, retrain_command: str,
     Floating tensors are stored fp16 if `half`, except those named in `full_precision` (e.g.
     normalisation statistics, where fp16 rounding would shift every prediction).
     """
-    import torch
+    import torch   # lazy: fast CLI start (the CLI reads WeightsError from here)
 
     def stored(key, v):
         v = v.detach().cpu()
@@ -75,7 +75,7 @@ def weights_info(name: str, retrain_command: str | None = None) -> dict:
 
 def load_weights(name: str, config: Any | None, retrain_command: str | None = None) -> dict:
     """Load released weights as float32 tensors, verifying checksum and (unless None) config."""
-    import torch
+    import torch   # lazy: fast CLI start
 
     meta = weights_info(name, retrain_command)
     retrain = meta.get("retrain_command", "the training command of this model")

@@ -16,13 +16,12 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from hip_lite.core.cache import ArtifactCache, source_hash
-from hip_lite.envs import get_domain
-from hip_lite.planners.episodes import run_episode
 from hip_lite.core.parallel import chunks, parallel_map
-from hip_lite.planners.oracle import OraclePlanner
 from hip_lite.core.scales import FRAMES_PER_SUBGOAL
+from hip_lite.envs import get_domain
+from hip_lite.envs.oracle import oracle_episode
 
-CODE = ("envs", "planners/episodes.py", "planners/base.py", "planners/oracle.py")
+CODE = ("envs",)   # the simulator side, the oracle and this module
 
 
 @dataclass(frozen=True)
@@ -83,12 +82,11 @@ def _oracle_clips(job: tuple[DatasetConfig, list]) -> list[tuple[int, str, list]
     domain = get_domain(config.env)
     out = []
     with domain.make_env() as env:
-        planner = OraclePlanner(T=config.T)
         for index, task in indexed_tasks:
-            result = run_episode(domain, env, planner, task, record=True)
-            if result.success < 1.0:
-                raise RuntimeError(f"the oracle failed on train task {index} ({result.goal!r}): a domain bug")
-            out.append((index, result.goal, result.clips))
+            goal, success, clips = oracle_episode(domain, env, task, config.T)
+            if success < 1.0:
+                raise RuntimeError(f"the oracle failed on train task {index} ({goal!r}): a domain bug")
+            out.append((index, goal, clips))
     return out
 
 

@@ -32,9 +32,9 @@ from dataclasses import dataclass
 import numpy as np
 from hip_lite.envs.bullet import p
 
-from hip_lite.envs.camera import Camera
 from hip_lite.envs import kitchen_parts as parts
 from hip_lite.envs.base import Domain, TabletopEnv, Waypoint, check_split
+from hip_lite.envs.camera import Camera
 
 SUBTASKS = ("open microwave", "move kettle", "turn on light", "turn bottom knob", "turn top knob",
             "open left drawer", "open right drawer")

@@ -7,7 +7,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from hip_lite.envs.base import TabletopEnv, Waypoint
+from hip_lite.envs.base import Domain, TabletopEnv, Waypoint
+from hip_lite.envs.clips import Clip, execute_recorded
+from hip_lite.envs.robot import actions_from_states
 
 
 SEGMENT_OVERHEAD_M = 0.06   # each segment costs this much "distance" when allotting steps
@@ -48,3 +50,26 @@ def waypoint_states(env: TabletopEnv, waypoints: list[Waypoint], T: int) -> np.n
 def oracle_states(env: TabletopEnv, subgoal: str, T: int) -> np.ndarray:
     """The oracle's T-step state trajectory for `subgoal` from the current simulator state."""
     return waypoint_states(env, env.subgoal_waypoints(subgoal), T)
+
+
+def oracle_episode(domain: Domain, env: TabletopEnv, task, T: int) -> tuple[str, float, list[Clip]]:
+    """The oracle's execution of `task`, every frame rendered: (goal text, success, one Clip per subgoal).
+    What the datasets are cut from; the closed loop (`planners.episodes`) runs any planner instead."""
+    obs, clips = env.reset(task), []
+    for _ in range(domain.max_subgoals):
+        if env.success() >= 1.0 or (subgoal := env.next_subgoal()) is None:
+            break
+        frames, states = execute_recorded(env, obs, actions_from_states(oracle_states(env, subgoal, T)))
+        obs = frames[-1]
+        clips.append(Clip(subgoal, np.stack(frames), np.stack(states).astype(np.float32)))
+    return domain.goal_text(task), float(env.success()), clips
+
+
+def imagined_rollout(env: TabletopEnv, subgoal: str, obs: np.ndarray, T: int) -> np.ndarray:
+    """The oracle's rendered trajectory (T,H,W,3) for `subgoal` from the current state, which is then
+    restored: a perfect video plan. Raises ValueError when the oracle has no plan from here."""
+    states = oracle_states(env, subgoal, T)
+    snap = env.snapshot()
+    video = np.stack([obs] + env.execute(actions_from_states(states)))
+    env.restore(snap)
+    return video

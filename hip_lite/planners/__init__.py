@@ -1,18 +1,33 @@
 """The closed loop (Algorithm 1: episodes, evaluation, diagnosis) and the planners, by name."""
 from hip_lite.planners.base import Planner, SubgoalPlan
-from hip_lite.planners.hip import HiPPlanner
 from hip_lite.planners.oracle import OraclePlanner
-from hip_lite.planners.replay import ReplayPlanner
+
+
+def _replay(encoder: str):
+    def make(env: str) -> Planner:
+        from hip_lite.planners.replay import ReplayPlanner   # lazy: torch, only for the learned planners
+
+        return ReplayPlanner(env, encoder)
+    return make
+
+
+def _hip(**options):
+    def make(env: str) -> Planner:
+        from hip_lite.planners.hip import HiPPlanner   # lazy: the video model (flushes denormals; see models.py)
+
+        return HiPPlanner(env, **options)
+    return make
+
 
 PLANNERS = {
     "oracle": OraclePlanner,
-    "replay-resnet": lambda env: ReplayPlanner(env, "resnet"),
-    "replay-vit": lambda env: ReplayPlanner(env, "vit"),
-    "hip": lambda env: HiPPlanner(env),
-    "hip-oracle-subgoals": lambda env: HiPPlanner(env, "hip-oracle-subgoals", subgoals="oracle"),
-    "hip-no-visual-refinement": lambda env: HiPPlanner(env, "hip-no-visual-refinement", omega_prime=0.0),
-    "hip-no-refinement": lambda env: HiPPlanner(env, "hip-no-refinement", subgoals="random", omega_prime=0.0),
-    "hip-best-of-8": lambda env: HiPPlanner(env, "hip-best-of-8", plan_candidates=8),
+    "replay-resnet": _replay("resnet"),
+    "replay-vit": _replay("vit"),
+    "hip": _hip(),
+    "hip-oracle-subgoals": _hip(name="hip-oracle-subgoals", subgoals="oracle"),
+    "hip-no-visual-refinement": _hip(name="hip-no-visual-refinement", omega_prime=0.0),
+    "hip-no-refinement": _hip(name="hip-no-refinement", subgoals="random", omega_prime=0.0),
+    "hip-best-of-8": _hip(name="hip-best-of-8", plan_candidates=8),
 }
 
 
@@ -23,4 +38,4 @@ def make_planner(name: str, env: str) -> Planner:
     return PLANNERS[name](env)
 
 
-__all__ = ["PLANNERS", "HiPPlanner", "OraclePlanner", "Planner", "ReplayPlanner", "SubgoalPlan", "make_planner"]
+__all__ = ["PLANNERS", "OraclePlanner", "Planner", "SubgoalPlan", "make_planner"]

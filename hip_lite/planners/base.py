@@ -10,8 +10,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hip_lite.envs.base import TabletopEnv
 from hip_lite.core.timing import Timer
+from hip_lite.envs.base import TabletopEnv
 
 
 @dataclass

@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hip_lite.planners.base import Planner, SubgoalPlan
-from hip_lite.planners.replay import imagined_rollout
 from hip_lite.core.timing import Timer
+from hip_lite.envs.oracle import imagined_rollout
+from hip_lite.planners.base import Planner, SubgoalPlan
 
 CAUSES = ("wrong subgoal", "bad video", "bad actions", "out of subgoals")
 

@@ -5,18 +5,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hip_lite.envs.base import Domain, TabletopEnv
-from hip_lite.planners.base import Planner
 from hip_lite.core.timing import Timer
-
-
-@dataclass
-class Clip:
-    """What happened while one subgoal was executed: T observations and T robot states."""
-    subgoal: str
-    frames: np.ndarray          # (T, H, W, 3) uint8, frames[0] = x_{i,1}
-    states: np.ndarray          # (T, 7)
-    video_plan: np.ndarray | None = None
+from hip_lite.envs.base import Domain, TabletopEnv
+from hip_lite.envs.clips import Clip, execute_recorded
+from hip_lite.planners.base import Planner
 
 
 @dataclass
@@ -54,11 +46,8 @@ def run_episode(domain: Domain, env: TabletopEnv, planner: Planner, task, record
             break
         subgoals.append(plan.subgoal)
         held_before = env.subgoal_done(plan.subgoal)
-        frames, states = [obs], [env.state()]
         with timer("action_execution"):
-            for t, action in enumerate(plan.actions):  # without a recording, only the last frame is needed
-                frames.append(env.step(action, render=record or t == len(plan.actions) - 1))
-                states.append(env.state())
+            frames, states = execute_recorded(env, obs, plan.actions, render_all=record)
         obs = frames[-1]
         completed.append(not held_before and bool(env.subgoal_done(plan.subgoal)))
         reached.update({w: True for w in reached if not reached[w] and env.subgoal_done(w)})

@@ -3,12 +3,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from hip_lite.envs import check_split, get_domain
-from hip_lite.planners.episodes import run_episode
 from hip_lite.core.parallel import chunks, parallel_map
-from hip_lite.planners import make_planner
 from hip_lite.core.scales import get_scale
 from hip_lite.core.timing import Timer
+from hip_lite.envs import check_split, get_domain
+from hip_lite.planners import make_planner
+from hip_lite.planners.episodes import run_episode
 
 
 def _evaluate_chunk(job) -> list[dict]:
@@ -79,21 +79,3 @@ def success_over_seeds(env: str, planner: str, split: str, tasks: int, seeds, sc
     """Success rate of `planner` on `tasks` tasks per seed: (mean, standard error) over `seeds`."""
     return mean_and_stderr([evaluate(env, planner, split, tasks, seed=s, scale=scale, workers=workers)["success_rate"]
                             for s in seeds])
-
-
-def committed_summary(env_names) -> list[dict]:
-    """Notebook 05's headline at full scale, one row per domain and planner with a committed result
-    (`figures/hip_<env>.result.json`): success in % on each split as (mean, standard error over seeds),
-    beside the paper's (None where it reports none)."""
-    from hip_lite.core.figures import load_result
-    from hip_lite.report.paper import paper_success
-
-    rows = []
-    for env in env_names:
-        result = load_result(f"hip_{env}", "full")
-        for planner, by_split in (result or {}).get("success", {}).items():
-            row = {"env": env, "planner": planner}
-            for split, values in by_split.items():
-                row[split], row[f"paper_{split}"] = percent_mean_and_stderr(values), paper_success(planner, env, split)
-            rows.append(row)
-    return rows

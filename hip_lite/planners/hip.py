@@ -10,8 +10,13 @@ import zlib
 
 import numpy as np
 
-from hip_lite.planners.base import Planner, SubgoalPlan
+from hip_lite.action.inverse_dynamics import load_released as load_inverse_dynamics
 from hip_lite.core.timing import Timer
+from hip_lite.envs import get_domain
+from hip_lite.planners.base import Planner, SubgoalPlan
+from hip_lite.task import language, subgoal_classifier
+from hip_lite.task.proposer import LMProposer
+from hip_lite.visual.video_planner import BestOfK, VideoPlanner
 
 
 class HiPPlanner(Planner):
@@ -22,28 +27,22 @@ class HiPPlanner(Planner):
     subgoals="oracle": the simulator's next subgoal (isolates the visual and action levels).
     omega_prime: weight of g_psi's gradient in the sampler (0 turns visual plan refinement off).
     plan_candidates: above 1, refine by selection as well: that many video plans, the one the grounding
-    head agrees with (visual_planning.BestOfK).
+    head agrees with (video_planner.BestOfK).
     """
 
     SUBGOAL_SOURCES = ("learned", "random", "oracle")
 
     def __init__(self, env: str, name: str = "hip", subgoals: str = "learned", omega_prime: float = 1.0,
                  encoder: str = "resnet", seed: int = 0, plan_candidates: int = 1):
-        from hip_lite.task import language
-        from hip_lite.task import subgoal_classifier as task_planning
-        from hip_lite.envs import get_domain
-        from hip_lite.action.inverse_dynamics import load_released as load_inverse_dynamics
-        from hip_lite.visual.video_planner import BestOfK, VideoPlanner
-
         if subgoals not in self.SUBGOAL_SOURCES:
             raise ValueError(f"unknown subgoal source {subgoals!r}; valid: {', '.join(self.SUBGOAL_SOURCES)}")
         self.name, self.subgoals, self.seed = name, subgoals, seed
         self.M = get_domain(env).num_candidates
         lm = language.load_released()
-        self.proposer = task_planning.LMProposer(lm, env)
-        self.text = task_planning.TextFeatures(lm)
-        self.classifier = task_planning.load_released(env, lm) if subgoals == "learned" else None
-        self.video = VideoPlanner.released(env, omega_prime=omega_prime)
+        self.proposer = LMProposer(lm, env)
+        self.text = subgoal_classifier.TextFeatures(lm)
+        self.classifier = subgoal_classifier.load_released(env, lm) if subgoals == "learned" else None
+        self.video = VideoPlanner.released(env, lm, omega_prime=omega_prime)
         self.inverse_dynamics = load_inverse_dynamics(env, encoder)
         if plan_candidates > 1:
             self.video = BestOfK(self.video, self.inverse_dynamics, env, plan_candidates)
@@ -63,8 +62,7 @@ class HiPPlanner(Planner):
         with timer("subgoal_classification"):
             if self.subgoals == "random":
                 return candidates[int(self.rng.integers(len(candidates)))], {"candidates": candidates}
-            from hip_lite.task.subgoal_classifier import choose
-            j, scores = choose(self.classifier, self.text, obs, self.goal, candidates)
+            j, scores = subgoal_classifier.choose(self.classifier, self.text, obs, self.goal, candidates)
         return candidates[j], {"candidates": candidates, "scores": scores.tolist()}
 
     def plan(self, obs: np.ndarray, timer: Timer) -> SubgoalPlan | None:

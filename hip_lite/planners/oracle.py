@@ -3,11 +3,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from hip_lite.envs.oracle import oracle_states
-from hip_lite.planners.base import Planner, SubgoalPlan
-from hip_lite.envs.robot import actions_from_states
 from hip_lite.core.scales import FRAMES_PER_SUBGOAL
 from hip_lite.core.timing import Timer
+from hip_lite.envs.oracle import oracle_states
+from hip_lite.envs.robot import actions_from_states
+from hip_lite.planners.base import Planner, SubgoalPlan
 
 
 class OraclePlanner(Planner):

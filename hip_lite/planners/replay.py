@@ -3,23 +3,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from hip_lite.envs.base import TabletopEnv
-from hip_lite.envs.oracle import oracle_states
-from hip_lite.planners.base import SubgoalPlan
-from hip_lite.planners.oracle import OraclePlanner
-from hip_lite.envs.robot import actions_from_states
+from hip_lite.action.inverse_dynamics import load_released
 from hip_lite.core.scales import FRAMES_PER_SUBGOAL
 from hip_lite.core.timing import Timer
-
-
-def imagined_rollout(env: TabletopEnv, subgoal: str, obs: np.ndarray, T: int) -> np.ndarray:
-    """The oracle's rendered trajectory (T,H,W,3) for `subgoal` from the current state, which is then
-    restored: a perfect video plan. Raises ValueError when the oracle has no plan from here."""
-    states = oracle_states(env, subgoal, T)
-    snap = env.snapshot()
-    video = np.stack([obs] + env.execute(actions_from_states(states)))
-    env.restore(snap)
-    return video
+from hip_lite.envs.oracle import imagined_rollout
+from hip_lite.planners.base import SubgoalPlan
+from hip_lite.planners.oracle import OraclePlanner
 
 
 class ReplayPlanner(OraclePlanner):
@@ -30,8 +19,6 @@ class ReplayPlanner(OraclePlanner):
     """
 
     def __init__(self, env: str, encoder: str, T: int = FRAMES_PER_SUBGOAL):
-        from hip_lite.action.inverse_dynamics import load_released
-
         super().__init__(env, T)
         self.name = f"replay-{encoder}"
         self.inverse_dynamics = load_released(env, encoder)

@@ -5,6 +5,8 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import torch
+from torch import nn
 
 from hip_lite.envs.base import Domain
 
@@ -33,9 +35,6 @@ def triplane_step_seconds(T: int, batch: int = 32, width: int = 64, repeats: int
     A stand-in for one denoiser training step (the real denoiser comes with the visual-planning
     notebook): its cost grows with the number of latent positions, which grows linearly in T.
     """
-    import torch
-    from torch import nn
-
     torch.manual_seed(0)
     net = nn.Sequential(nn.Conv2d(4, width, 3, padding=1), nn.SiLU(), nn.Conv2d(width, width, 3, padding=1),
                         nn.SiLU(), nn.Conv2d(width, 4, 3, padding=1))
@@ -55,8 +54,8 @@ def diffusion_step_seconds(env: str, flush_denormal: bool = True, steps: int = 1
     training data, with denormal floats flushed to zero (as `video_diffusion` sets on import) or not: a
     trained grounding head's softmax makes them, and a CPU computes them many times slower. Builds
     the training data first if the cache lacks it (minutes)."""
-    import torch
-
+    # lazy: importing the video model flushes denormals for the whole process (`visual.noise_model`),
+    # which notebook 00's measurements with this module never had
     from hip_lite.task import language
     from hip_lite.visual import video_autoencoder
     from hip_lite.visual import video_diffusion as vd

@@ -6,10 +6,12 @@ import json
 import time
 from pathlib import Path
 
+import papermill
+
 from hip_lite import PACKAGE_DIR, REPO_ROOT
-from hip_lite.envs import DOMAINS, get_domain
 from hip_lite.core.figures import runs_dir
 from hip_lite.core.scales import get_scale
+from hip_lite.envs import DOMAINS, get_domain
 
 NOTEBOOK_DIR = REPO_ROOT / "notebooks"
 # Notebooks that study one domain per run (their `env_name` parameter). At full scale one run takes
@@ -50,8 +52,6 @@ def reproduce(scale: str = "ci", only: list[str] | None = None, out: str | Path 
               force: bool = False, envs: list[str] | None = None) -> list[dict]:
     """Execute the notebooks at `scale`; executed copies go to `out` (default runs/<scale>/notebooks).
     `envs` limits the domains that the per-domain notebooks run for at full scale."""
-    import papermill
-
     get_scale(scale)
     for env in envs or ():
         get_domain(env)

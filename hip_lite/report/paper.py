@@ -5,6 +5,8 @@ Kitchen-tasks reports subtask completion. Only what a notebook compares against 
 """
 from __future__ import annotations
 
+PAPER_SECONDS_PER_SUBGOAL = 7.32   # sampling one video plan, on the paper's GPU (its runtime table)
+
 # Table 1: long-horizon task success, by planner, domain and split
 HIP_SUCCESS = {
     "hip": {

@@ -1,16 +1,19 @@
 """Pictures of tasks and episodes: frame strips, image grids, GIF animations, a task browser."""
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 
+import ipywidgets as widgets
+import matplotlib.pyplot as plt
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
+
+from hip_lite.visual.plan_evaluation import HIP_SETTING
 
 
 def frame_strip(frames: np.ndarray, n: int = 8, ax=None, title: str | None = None):
     """Show n evenly spaced frames of a (T,H,W,3) clip side by side on one axis."""
-    import matplotlib.pyplot as plt
-
     idx = np.linspace(0, len(frames) - 1, min(n, len(frames))).round().astype(int)
     strip = np.concatenate([np.pad(frames[i], ((0, 0), (0, 2), (0, 0)), constant_values=255) for i in idx], axis=1)
     if ax is None:
@@ -89,10 +92,6 @@ def episode_animation(clips, goal: str, zoom: int = 4) -> list[Image.Image]:
 
 def image_grid(images, titles=None, ncols: int = 4, scale: float = 2.2):
     """A figure of images in a grid, each with an optional (wrapped) title."""
-    import textwrap
-
-    import matplotlib.pyplot as plt
-
     nrows = int(np.ceil(len(images) / ncols))
     fig, axes = plt.subplots(nrows, ncols, figsize=(scale * ncols * 4 / 3, scale * nrows * 1.25), squeeze=False)
     for i, ax in enumerate(axes.flat):
@@ -107,8 +106,6 @@ def image_grid(images, titles=None, ncols: int = 4, scale: float = 2.2):
 
 def episode_figure(clips, goal: str, frames_per_subgoal: int = 6):
     """One row per executed subgoal: a strip of its frames, titled with the subgoal."""
-    import matplotlib.pyplot as plt
-
     fig, axes = plt.subplots(len(clips), 1, figsize=(1.35 * frames_per_subgoal, 1.45 * len(clips)), squeeze=False)
     for i, (clip, ax) in enumerate(zip(clips, axes[:, 0])):
         frame_strip(clip.frames, frames_per_subgoal, ax=ax, title=f"subgoal {i + 1}: {clip.subgoal}")
@@ -119,8 +116,6 @@ def episode_figure(clips, goal: str, frames_per_subgoal: int = 6):
 
 def plot_states(states: np.ndarray, actions: np.ndarray | None = None):
     """Joint angles and suction over one subgoal (and the actions, if given)."""
-    import matplotlib.pyplot as plt
-
     ncols = 2 if actions is not None else 1
     fig, axes = plt.subplots(1, ncols, figsize=(5 * ncols, 2.8), squeeze=False)
     t = np.arange(1, len(states) + 1)
@@ -139,9 +134,6 @@ def plot_states(states: np.ndarray, actions: np.ndarray | None = None):
 
 def task_browser(domain, split: str = "unseen", n: int = 50, seed: int = 0):
     """An ipywidgets browser: pick a split and a task index, see its first observation, goal and plan."""
-    import ipywidgets as widgets
-    import matplotlib.pyplot as plt
-
     env = domain.make_env()
 
     def show(split=split, index=0):
@@ -160,9 +152,7 @@ def task_browser(domain, split: str = "unseen", n: int = 50, seed: int = 0):
 def plan_strips(plans: np.ndarray, truths: np.ndarray, subgoals: list[str], n: int = 8,
                 outcomes: list[str] | None = None):
     """For each case, the generated plan above the oracle's trajectory from the same start (static figure);
-    `outcomes`: what executing each plan did (visual_planning.follow_plans), shown in its title."""
-    import matplotlib.pyplot as plt
-
+    `outcomes`: what executing each plan did (plan_evaluation.follow_plans), shown in its title."""
     fig, axes = plt.subplots(2 * len(plans), 1, figsize=(1.3 * n, 1.45 * 2 * len(plans)))
     outcomes = outcomes if outcomes is not None else [None] * len(plans)
     for i, (plan, truth, subgoal, outcome) in enumerate(zip(plans, truths, subgoals, outcomes)):
@@ -175,9 +165,6 @@ def plan_strips(plans: np.ndarray, truths: np.ndarray, subgoals: list[str], n: i
 
 def plan_scrubber(plans: np.ndarray, truths: np.ndarray, subgoals: list[str]):
     """An ipywidgets scrubber: pick a case and a frame, see the plan's frame beside the oracle's."""
-    import ipywidgets as widgets
-    import matplotlib.pyplot as plt
-
     def show(case=0, t=0):
         fig, axes = plt.subplots(1, 2, figsize=(6, 2.4))
         for ax, video, label in zip(axes, (plans[case], truths[case]), ("generated plan", "oracle")):
@@ -195,8 +182,6 @@ def grounding_overlays(observations: np.ndarray, maps: np.ndarray, subgoals: lis
     """Each observation with where the grounding head looks: its pick map (black, x at the peak) and
     its place map (white, o at the peak) as contours at half their peak; `maps` (B, >=2, 12, 16) are
     softmaxes over the 4 x 4-pixel latent cells. Contours, not tints: the scene uses most colours."""
-    import matplotlib.pyplot as plt
-
     rows = -(-len(observations) // ncols)
     fig, axes = plt.subplots(rows, ncols, figsize=(3.2 * ncols, 2.7 * rows), squeeze=False)
     for ax in axes.flat:
@@ -217,10 +202,8 @@ OUTCOME_COLOURS = {"done": "tab:green", "misplaced": "tab:orange", "wrong object
 
 
 def outcome_bars(rows: dict[str, dict], ax=None, title: str | None = None):
-    """One horizontal stacked bar per row: the fraction of plans per outcome (visual_planning.OUTCOMES),
+    """One horizontal stacked bar per row: the fraction of plans per outcome (plan_evaluation.OUTCOMES),
     e.g. {"omega=4, omega'=1": {"done": 0.04, "misplaced": 0.3, ...}, ...}."""
-    import matplotlib.pyplot as plt
-
     ax = ax or plt.subplots(figsize=(8, 0.45 * len(rows) + 1.0))[1]
     names = list(rows)[::-1]                     # the first row on top
     left = np.zeros(len(names))
@@ -233,3 +216,48 @@ def outcome_bars(rows: dict[str, dict], ax=None, title: str | None = None):
     if title:
         ax.set_title(title, fontsize=9, pad=22)
     return ax
+
+
+def plan_quality_figure(committed: dict):
+    """Notebook 03's committed training curve (`plan_evaluation.snapshot_curve`) against CPU minutes: plan
+    success (points kept from an earlier run hollow), FVD-proxy, pick and place error, what the plans did;
+    a dotted line where grounding starts."""
+    c, hip = committed["training_curve"], committed["settings"][HIP_SETTING]
+    minutes = [p["cpu_minutes"] for p in c]
+    fig, (ax0, ax1, ax2, ax3) = plt.subplots(1, 4, figsize=(16, 3))
+    ax0.plot(minutes, [p["plan_success"] for p in c], "o-")
+    earlier = [p for p in c if "measured_at" in p]     # kept from an earlier run (results.with_earlier_points)
+    if earlier:
+        ax0.plot([p["cpu_minutes"] for p in earlier], [p["plan_success"] for p in earlier], "o", color="tab:blue",
+                 mfc="white", label=f"measured at {earlier[0]['measured_at'][:7]}")
+        ax0.legend(fontsize=7, loc="center left")
+    ax0.set(xlabel="CPU minutes of diffusion training", ylabel="plan success", ylim=(0, 1.02), title="plan success")
+    ax1.plot(minutes, [p["fvd_proxy"] for p in c], "o-")
+    ax1.axhline(committed["shuffled_fvd_proxy"], color="gray", ls="--", label="shuffled real frames")
+    ax1.set(xlabel="CPU minutes of diffusion training", ylabel="FVD-proxy", title="FVD-proxy", ylim=(0, None))
+    ax1.legend(fontsize=8)
+    if "pick_error_cm" in c[0]:
+        ax2.plot(minutes, [p["pick_error_cm"] for p in c], "o-", label="pick")
+        ax2.plot(minutes, [p["place_error_cm"] for p in c], "s-", label="place")
+        ax2.axhline(hip["shuffled_pick_error_cm"], color="tab:blue", ls="--", lw=1, label="pick, another case's oracle")
+        ax2.axhline(hip["shuffled_place_error_cm"], color="tab:orange", ls="--", lw=1, label="place, another case's oracle")
+        ax2.set(xlabel="CPU minutes of diffusion training", ylabel="median error (cm)", title="pick and place error",
+                ylim=(0, None))
+        ax2.legend(fontsize=7)
+    if "outcomes" in c[0]:     # what the plans did, stacked: done at the bottom
+        fractions = [[p["outcomes"][o] for p in c] for o in OUTCOME_COLOURS]
+        ax3.stackplot(minutes, fractions, labels=list(OUTCOME_COLOURS), colors=list(OUTCOME_COLOURS.values()))
+        ax3.set(xlabel="CPU minutes of diffusion training", ylabel="fraction of plans", ylim=(0, 1),
+                xlim=(minutes[0], minutes[-1]), title="what the plans did")
+        ax3.legend(fontsize=7, loc="upper left")
+    else:
+        ax3.axis("off")
+    grounded = [p["cpu_minutes"] for p in c if p.get("grounded")]
+    for ax in (ax0, ax1, ax2, ax3):
+        if grounded:
+            ax.axvline(grounded[0], color="k", ls=":", lw=1)
+    if grounded:
+        ax0.text(grounded[0], 0.95, " grounding on", fontsize=7, va="top")
+    fig.suptitle(f"plan quality vs training time ({committed['cases']} unseen subgoals, full scale)", fontsize=10)
+    fig.tight_layout()
+    return fig

@@ -21,11 +21,11 @@ from torch import nn
 from torch.nn import functional as F
 
 from hip_lite.core.cache import ArtifactCache
+from hip_lite.core.release import TrainedModel, time_record
+from hip_lite.core.scales import get_scale
+from hip_lite.core.training import TrainResult, train_resumable
 from hip_lite.envs import get_domain
 from hip_lite.envs.base import words
-from hip_lite.core.scales import get_scale
-from hip_lite.core.training import TrainResult, released_run, train_resumable
-from hip_lite.core.weights import load_weights, save_weights
 
 PAD, BOS, SEP, EOS = "<pad>", "<bos>", "<sep>", "<eos>"
 CODE_VERSION = "language-model-1"
@@ -268,7 +268,7 @@ def train_language_model(cfg: LanguageModelConfig, minutes: float | None = None,
                          cache: ArtifactCache | None = None) -> TrainResult:
     """Train (or resume / load) the LM on the subgoal corpus; the loss covers the subgoal tokens only."""
     pairs = corpus(cfg.train_tasks, cfg.seed)   # text only: cheap, and it fixes the vocabulary
-    vocab = Vocabulary.from_texts([t for pair in pairs for t in pair])
+    vocab = vocabulary(pairs)
     torch.manual_seed(cfg.seed)
     model = LanguageModel(cfg, vocab)
 
@@ -286,31 +286,28 @@ def train_language_model(cfg: LanguageModelConfig, minutes: float | None = None,
             return F.cross_entropy(logits.reshape(-1, logits.shape[-1]), target.reshape(-1), ignore_index=-100)
         return loss_fn
 
-    config = {**asdict(cfg), "vocab": vocab.itos}
-    return train_resumable("language_model", config, CODE_VERSION, model, make_loss, cfg.steps, cfg.lr, 0.0,
-                           cfg.seed, minutes, cache, warm_start=released_run(WEIGHTS_NAME, config))
+    identity = _identity(cfg, model)
+    return train_resumable("language_model", identity, CODE_VERSION, model, make_loss, cfg.steps, cfg.lr, 0.0,
+                           cfg.seed, minutes, cache, warm_start=MODEL.warm_start(identity))
 
 
-WEIGHTS_NAME = "language_model"
-RETRAIN = "python -m hip_lite train language-model --env paint-block --scale full --release"
+def vocabulary(pairs: list[tuple[str, str]]) -> Vocabulary:
+    """The words of a corpus of (goal, subgoal) pairs."""
+    return Vocabulary.from_texts([t for pair in pairs for t in pair])
 
 
-def _released_config() -> dict:
-    cfg = language_model_config("full")
-    pairs = corpus(cfg.train_tasks, cfg.seed)
-    return {**asdict(cfg), "vocab": Vocabulary.from_texts([t for pair in pairs for t in pair]).itos}
+def _identity(cfg: LanguageModelConfig, lm: LanguageModel) -> dict:
+    """The config and the vocabulary (the corpus's words, so a changed domain language retrains the LM)."""
+    return {**asdict(cfg), "vocab": lm.vocab.itos}
 
 
-def release(result: TrainResult) -> None:
-    """Write the trained full-scale LM to hip_lite/weights/ (its vocabulary in the config)."""
-    lm = result.model
-    save_weights(WEIGHTS_NAME, lm.state_dict(), {**asdict(lm.cfg), "vocab": lm.vocab.itos}, retrain_command=RETRAIN,
-                 training_seconds=round(result.log.seconds[-1], 1))
+MODEL = TrainedModel(
+    "language-model", "language_model", config=lambda env, scale: language_model_config(scale),
+    build=lambda cfg: LanguageModel(cfg, vocabulary(corpus(cfg.train_tasks, cfg.seed))), identity=_identity,
+    train=lambda cfg, minutes=None, workers=1, cache=None: train_language_model(cfg, minutes, cache),  # text: no workers
+    record=time_record)
 
 
 def load_released() -> LanguageModel:
     """The released full-scale LM (verified against the full preset and the corpus vocabulary)."""
-    config = _released_config()
-    lm = LanguageModel(language_model_config("full"), Vocabulary(config["vocab"]))
-    lm.load_state_dict(load_weights(WEIGHTS_NAME, config, RETRAIN))
-    return lm.eval()
+    return MODEL.load_released()

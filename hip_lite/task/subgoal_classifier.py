@@ -1,6 +1,6 @@
-"""Task planning (paper section 2.1, appendices B.1, C.1, E.1): propose with the LM, ground with f_phi.
+"""The subgoal classifier f_phi (paper section 2.1, appendices B.1, C.1): grounding the LM's proposals.
 
-The LM proposes M candidate subgoals from the goal text alone (p_LLM(w | g)). The classifier
+The LM proposes M candidate subgoals from the goal text alone (p_LLM(w | g), `task.proposer`). The classifier
 f_phi(x_{i,1}, {w_j}, g) then picks one by looking at the current observation: trained with a
 softmax cross-entropy over the M candidates, its logits estimate the log density ratios
 log p(x | w_j, g) / p(x | g) up to a shared constant, so its argmax is the candidate under which
@@ -8,9 +8,7 @@ the observation is most likely (the density-ratio view, appendix B.1).
 """
 from __future__ import annotations
 
-import abc
 from collections import Counter
-from itertools import groupby
 from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
@@ -18,107 +16,19 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from hip_lite.core.cache import ArtifactCache
-from hip_lite.envs.datasets import OracleDataset, load_dataset
 from hip_lite.action.encoders import EncoderConfig, make_encoder, to_float_images
-from hip_lite.envs import get_domain
-from hip_lite.envs.base import words
-from hip_lite.task.language import LanguageModel
+from hip_lite.core.cache import ArtifactCache
+from hip_lite.core.release import TrainedModel
 from hip_lite.core.scales import get_scale
-from hip_lite.core.training import TrainResult, released_run, train_resumable
+from hip_lite.core.training import TrainResult, train_resumable
 from hip_lite.core.weights import fingerprint
+from hip_lite.envs.base import words
+from hip_lite.envs.datasets import OracleDataset, load_dataset
+from hip_lite.task.language import LanguageModel
+from hip_lite.task.proposer import LMProposer
+from hip_lite.visual import video_autoencoder
 
 CODE_VERSION = "subgoal-classifier-3"  # 2: goal <sep> summary state; 3: per-word candidate states in context
-
-
-class SubgoalProposer(abc.ABC):
-    """Anything that proposes candidate subgoals from the goal text alone.
-
-    To plug in another LLM (a local model, an HTTP endpoint), subclass this and implement
-    `propose`, e.g. by prompting with a few (goal, plan) examples and parsing one subgoal per
-    sample; the classifier and the rest of HiP only ever see the returned strings.
-    """
-
-    @abc.abstractmethod
-    def propose(self, goal: str, M: int, rng: np.random.Generator) -> list[str]:
-        """Up to M distinct candidate subgoals for `goal`."""
-
-
-class LMProposer(SubgoalProposer):
-    """The M most likely well-formed subgoals of our small LM, p_LLM(w | g), for a goal.
-
-    `decoding="top"` (the default) finds them exactly by best-first search
-    (`LanguageModel.most_likely`); `decoding="sample"` draws rounds of M samples with temperature and
-    keeps the M most frequent, which approximates the same top M but misses a subgoal the LM gives
-    1 % or less (measured on unseen object-arrange goals: some "place <object> in blue box" get
-    0.1-4 %, and on 300 unseen tasks sampling covered 92.3 % of the correct subgoals, the search 99.6 %).
-    `copy_goal_words` constrains decoding to the goal's words plus the subgoal grammar's own
-    (`Domain.subgoal_words`), and accepts a subgoal only if every phrase it copies (a run of words
-    outside the grammar's) is a phrase of the goal: a small LM otherwise writes object names the goal
-    never mentions (12 % of its unseen object-arrange candidates), or splices two of them ("black
-    gadget" from "olive gadget" and "black ball"), which a few-shot LLM rarely does. A text it rejects
-    counts as malformed.
-    """
-
-    def __init__(self, lm: LanguageModel, env: str, decoding: str = "top", temperature: float = 1.0,
-                 rounds: int = 4, max_rounds: int = 10, copy_goal_words: bool = True):
-        if decoding not in ("top", "sample"):
-            raise ValueError(f"decoding must be 'top' or 'sample', not {decoding!r}")
-        self.lm, self.domain, self.decoding = lm, get_domain(env), decoding
-        self.temperature, self.rounds, self.max_rounds = temperature, rounds, max_rounds
-        self.copy_goal_words = copy_goal_words
-        self.samples = self.malformed = 0
-
-    def well_formed(self, subgoal: str) -> bool:
-        try:
-            self.domain.parse_subgoal(subgoal)
-        except ValueError:
-            return False
-        return True
-
-    def acceptable(self, goal: str, subgoal: str) -> bool:
-        """Well formed and, with `copy_goal_words`, copying only phrases of the goal."""
-        return self.well_formed(subgoal) and (not self.copy_goal_words or
-                                              copies_goal_phrases(goal, subgoal, self.domain.subgoal_words))
-
-    def allowed_words(self, goal: str) -> set[str] | None:
-        return set(words(goal)) | set(self.domain.subgoal_words) if self.copy_goal_words else None
-
-    def propose(self, goal: str, M: int, rng: np.random.Generator) -> list[str]:
-        if self.decoding == "top":   # deterministic: `rng` is not used
-            return [text for text, _ in self.most_likely(goal, M)]
-        return self._most_frequent(goal, M, rng)
-
-    def most_likely(self, goal: str, M: int) -> list[tuple[str, float]]:
-        """The M most likely acceptable subgoals with their log-probabilities under the LM, best first."""
-        found, rejected = self.lm.most_likely(goal, M, self.allowed_words(goal), accept=lambda w: self.acceptable(goal, w))
-        self.samples += len(found) + rejected
-        self.malformed += rejected
-        return found
-
-    def _most_frequent(self, goal: str, M: int, rng: np.random.Generator) -> list[str]:
-        allowed = self.allowed_words(goal)
-        counts: dict[str, int] = {}   # insertion-ordered: ties go to the first drawn
-        draws = self.rounds           # the first `rounds` rounds in one batch, then one round at a time
-        for _ in range(self.rounds, self.max_rounds + 1):
-            for w in self.lm.sample(goal, draws * M, rng, self.temperature, allowed):
-                self.samples += 1
-                if not self.acceptable(goal, w):
-                    self.malformed += 1
-                else:
-                    counts[w] = counts.get(w, 0) + 1
-            if len(counts) >= M:
-                break
-            draws = 1
-        return sorted(counts, key=lambda w: -counts[w])[:M]
-
-
-def copies_goal_phrases(goal: str, subgoal: str, grammar_words) -> bool:
-    """Whether every run of the subgoal's words outside `grammar_words` occurs, in order and
-    contiguous, in the goal ("place red mug in blue box" copies "red mug")."""
-    goal_text = f" {' '.join(words(goal))} "
-    runs = [list(run) for grammar, run in groupby(words(subgoal), key=lambda w: w in grammar_words) if not grammar]
-    return all(f" {' '.join(run)} " in goal_text for run in runs)
 
 
 @dataclass(frozen=True)
@@ -239,8 +149,6 @@ def make_classifier(cfg: ClassifierConfig, goal_dim: int, candidate_dim: int) ->
     if cfg.readout == "mlp":
         return SubgoalClassifier(cfg, goal_dim, candidate_dim)
     if cfg.readout == "decoder":
-        from hip_lite.visual import video_autoencoder
-
         autoencoder = video_autoencoder.load_released(cfg.env)
         return CandidateDecoder(cfg, goal_dim, candidate_dim, autoencoder.frame_encoder, 2 * autoencoder.cfg.width)
     raise ValueError(f"unknown readout {cfg.readout!r}; valid readouts: {', '.join(READOUTS)}")
@@ -313,9 +221,9 @@ def train_classifier(cfg: ClassifierConfig, lm: LanguageModel, minutes: float | 
             return F.cross_entropy(net(x, goal[idx], cand[idx]), labels[idx])
         return loss_fn
 
-    identity = _identity(cfg, lm, model)
+    identity = _identity(cfg, model, lm)
     return train_resumable("subgoal_classifier", identity, CODE_VERSION, model, make_loss, cfg.steps, cfg.lr,
-                           cfg.weight_decay, cfg.seed, minutes, cache, warm_start=released_run(weights_name(cfg.env), identity))
+                           cfg.weight_decay, cfg.seed, minutes, cache, warm_start=MODEL.warm_start(identity, cfg.env))
 
 
 @torch.no_grad()
@@ -359,11 +267,6 @@ def goal_order_accuracy(train: OracleDataset, test: OracleDataset) -> float:
     return float(np.mean(np.array(chosen) == test.labels))
 
 
-def coverage(proposer: SubgoalProposer, data: OracleDataset, M: int, rng: np.random.Generator) -> float:
-    """How often the correct next subgoal is among the proposer's M candidates."""
-    return float(np.mean([w in proposer.propose(g, M, rng) for g, w in zip(data.goals, data.subgoals)]))
-
-
 def evaluate_selection(model: nn.Module, text: TextFeatures, proposer: LMProposer, data: OracleDataset,
                        M: int, seed: int = 0, max_failures: int = 4) -> dict:
     """f_phi on held-out rows, two ways: with the dataset's candidates (accuracy) and with the LM's own
@@ -383,15 +286,8 @@ def evaluate_selection(model: nn.Module, text: TextFeatures, proposer: LMPropose
             "rows": len(data), "failures": failures, "errors": int(len(hits) - sum(hits))}
 
 
-def weights_name(env: str) -> str:
-    return f"subgoal_classifier-{env}"
 
-
-def retrain_command(env: str) -> str:
-    return f"python -m hip_lite train subgoal-classifier --env {env} --scale full --release"
-
-
-def _identity(cfg: ClassifierConfig, lm: LanguageModel, model: nn.Module) -> dict:
+def _identity(cfg: ClassifierConfig, model: nn.Module, lm: LanguageModel) -> dict:
     """f_phi's identity includes the exact LM whose features it reads (its weights' fingerprint), and
     for the decoder the frame encoder it reads."""
     own = {k: v for k, v in asdict(cfg).items() if k not in _LATER_FIELDS or v != _LATER_FIELDS[k]}
@@ -400,22 +296,15 @@ def _identity(cfg: ClassifierConfig, lm: LanguageModel, model: nn.Module) -> dic
             "text_features": "goal: mean-pooled + <sep> summary; candidates: per-word states read after the goal", "vocab": lm.vocab.itos}
 
 
-def release(result: TrainResult, lm: LanguageModel) -> None:
-    """Write the trained full-scale f_phi to hip_lite/weights/ (fp16)."""
-    from hip_lite.core.weights import save_weights
+def _build(cfg: ClassifierConfig, lm: LanguageModel) -> nn.Module:
+    text = TextFeatures(lm)
+    return make_classifier(cfg, text.goal_dim, text.candidate_dim)
 
-    env = result.model.cfg.env
-    save_weights(weights_name(env), result.model.state_dict(), _identity(result.model.cfg, lm, result.model),
-                 retrain_command=retrain_command(env), training_curve=result.log.curve(),
-                 training_seconds=round(result.log.seconds[-1], 1))
+
+MODEL = TrainedModel("subgoal-classifier", "subgoal_classifier-{env}", config=classifier_config, build=_build,
+                     identity=_identity, train=train_classifier)
 
 
 def load_released(env: str, lm: LanguageModel) -> nn.Module:
     """The released full-scale f_phi for `env`, which reads the released LM's text features."""
-    from hip_lite.core.weights import load_weights
-
-    text = TextFeatures(lm)
-    cfg = classifier_config(env, "full")
-    model = make_classifier(cfg, text.goal_dim, text.candidate_dim)
-    model.load_state_dict(load_weights(weights_name(env), _identity(cfg, lm, model), retrain_command(env)))
-    return model.eval()
+    return MODEL.load_released(env, lm)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import copy
 import time
+from contextlib import contextmanager
 
 import numpy as np
 import torch
@@ -26,10 +27,10 @@ from torch import nn
 from torch.nn import functional as F
 
 from hip_lite.core.cache import ArtifactCache, source_hash
-from hip_lite.envs.datasets import load_dataset
-from hip_lite.envs import get_domain
-from hip_lite.envs.robot import N_JOINTS
 from hip_lite.core.scales import FRAMES_PER_SUBGOAL
+from hip_lite.envs import get_domain
+from hip_lite.envs.datasets import load_dataset
+from hip_lite.envs.robot import N_JOINTS
 
 ROWS, COLS = 12, 16          # z^T's cells (4 x 4 pixels each); the canvas is z^T over z^H over z^W
 PIXELS_PER_CELL = 4
@@ -52,12 +53,20 @@ def cell_of(env, point) -> int:
     return row * COLS + min(max(int(col // PIXELS_PER_CELL), 0), COLS - 1)
 
 
+@contextmanager
+def kinematics(env_name: str):
+    """An environment for forward kinematics and the camera (`suction_tips`, `camera.project`): only the
+    robot matters, so any task's scene will do."""
+    domain = get_domain(env_name)
+    with domain.make_env() as env:
+        env.reset(domain.sample_tasks("seen", 1, 0)[0])
+        yield env
+
+
 def grasp_cells(env_name: str, states: np.ndarray) -> np.ndarray:
     """(N, 2) pick and place cells of N demonstrations' robot states (N, T, 7); -1 where no suction."""
-    domain = get_domain(env_name)
     cells = np.full((len(states), len(TARGETS)), -1)
-    with domain.make_env() as env:
-        env.reset(domain.sample_tasks("seen", 1, 0)[0])      # forward kinematics only needs the robot
+    with kinematics(env_name) as env:
         for n, trajectory in enumerate(states):
             if (tips := suction_tips(env, trajectory)) is not None:
                 cells[n] = [cell_of(env, tip) for tip in tips]

@@ -21,13 +21,13 @@ import time
 import torch
 
 from hip_lite.core.cache import ArtifactCache, source_hash
+from hip_lite.core.release import TrainedModel
+from hip_lite.core.scales import get_scale
+from hip_lite.core.training import TrainLog, TrainResult
+from hip_lite.core.weights import WeightsError, fingerprint
 from hip_lite.envs.datasets import load_dataset
 from hip_lite.visual.grounding import PixelGroundingHead, cell_accuracy, dataset_cells, fit_early_stopped, frame_pixels
-from hip_lite.task.language import LanguageModel
-from hip_lite.core.scales import get_scale
-from hip_lite.core.training import TrainLog
-from hip_lite.visual.video_diffusion import SubgoalTokens, diffusion_config
-from hip_lite.core.weights import WeightsError, fingerprint, load_weights, save_weights, weights_info
+from hip_lite.visual.noise_model import SubgoalTokens, TextEncoder, diffusion_config
 
 REFIT_TASKS = {"paint-block": 3000, "object-arrange": 3000}   # extra seen tasks at full scale
 EXTRA_SEED, VALIDATION_SEED = 1, 5   # the video model trained on seed 0's tasks
@@ -43,7 +43,7 @@ def refit_config(env: str, scale: str) -> dict:
             "lr": 1e-3, "batch": 64, "check_every": 250 if full else 25, "seed": 0}
 
 
-def head_inputs(lm: LanguageModel, env: str, sets: list[tuple]) -> tuple[torch.Tensor, ...]:
+def head_inputs(lm: TextEncoder, env: str, sets: list[tuple]) -> tuple[torch.Tensor, ...]:
     """(first frames as pixels, word states, mask, pick / place cells) of every clip of the oracle
     datasets `sets`."""
     tokens, parts = SubgoalTokens(lm), []
@@ -55,7 +55,7 @@ def head_inputs(lm: LanguageModel, env: str, sets: list[tuple]) -> tuple[torch.T
     return tuple(torch.cat(column) for column in zip(*parts))
 
 
-def refit(lm: LanguageModel, cfg: dict, cache: ArtifactCache | None = None) -> dict:
+def refit(lm: TextEncoder, cfg: dict, cache: ArtifactCache | None = None) -> dict:
     """{"state": the fitted head's weights, "curve": its validation cell accuracy per check, "after": at
     the kept weights, "log": the training loss, "clips", "seconds"}; cached."""
     cache = cache or ArtifactCache()
@@ -70,41 +70,44 @@ def refit(lm: LanguageModel, cfg: dict, cache: ArtifactCache | None = None) -> d
                                   cfg["seed"], log)
         return {"state": head.state_dict(), "curve": curve, "after": cell_accuracy(head, *val), "log": log,
                 "clips": len(train[0]), "seconds": round(time.time() - began, 1)}
-    return cache.get_or_build("grounding_refit", _identity(cfg, lm), source_hash("visual/grounding.py", "visual/grounding_refit.py"),
-                              build)
+    return cache.get_or_build("grounding_refit", _identity(cfg, None, lm),
+                              source_hash("visual/grounding.py", "visual/grounding_refit.py"), build)
 
 
-def _identity(cfg: dict, lm: LanguageModel) -> dict:
+def _identity(cfg: dict, head: PixelGroundingHead | None, lm: TextEncoder) -> dict:
     return {**cfg, "text_encoder": fingerprint(lm)}
 
 
-def weights_name(env: str) -> str:
-    return f"grounding_refit-{env}"
+def train_refit(cfg: dict, lm: TextEncoder, minutes: float | None = None, workers: int = 1,
+                cache: ArtifactCache | None = None) -> TrainResult:
+    """`refit` as a training run (it takes minutes at full scale: no --minutes stop, no dataset workers),
+    saying how many validation cells the kept head finds."""
+    result = refit(lm, cfg, cache)
+    found = result["after"]
+    print(f"validation cells found (exact) by the refit head: pick {found['pick_exact']:.3f}, "
+          f"place {found['place_exact']:.3f} ({result['clips']:,} training clips, {result['seconds']:.0f} s)")
+    head = PixelGroundingHead(lm.cfg.dim)
+    head.load_state_dict(result["state"])
+    record = {"training_seconds": result["seconds"], "validation_curve": result["curve"],
+              "validation_after": result["after"], "clips": result["clips"]}
+    return TrainResult(head, result["log"], True, record=record)
 
 
-def retrain_command(env: str) -> str:
-    return f"python -m hip_lite train grounding-refit --env {env} --scale full --release"
+MODEL = TrainedModel("grounding-refit", "grounding_refit-{env}", config=refit_config,
+                     build=lambda cfg, lm: PixelGroundingHead(lm.cfg.dim), identity=_identity, train=train_refit)
 
 
-def release(result: dict, lm: LanguageModel, cfg: dict) -> None:
-    save_weights(weights_name(cfg["env"]), result["state"], _identity(cfg, lm), retrain_command=retrain_command(cfg["env"]),
-                 training_curve=result["log"].curve(), training_seconds=result["seconds"],
-                 validation_curve=result["curve"], validation_after=result["after"], clips=result["clips"])
-
-
-def load_released(env: str, lm: LanguageModel) -> PixelGroundingHead | None:
+def load_released(env: str, lm: TextEncoder) -> PixelGroundingHead | None:
     """The released head of `env`, or None where `env` has none (`REFIT_TASKS`)."""
     if env not in REFIT_TASKS:
         return None
-    head = PixelGroundingHead(lm.cfg.dim)
-    head.load_state_dict(load_weights(weights_name(env), _identity(refit_config(env, "full"), lm), retrain_command(env)))
-    return head.eval().requires_grad_(False)
+    return MODEL.load_released(env, lm).requires_grad_(False)
 
 
 def released_validation(env: str) -> dict | None:
     """The released head's validation record (curve, accuracy kept, clips), or None where there is none."""
     try:
-        info = weights_info(weights_name(env))
+        info = MODEL.released_info(env)
     except WeightsError:
         return None
     return {k: info[k] for k in ("validation_curve", "validation_after", "clips", "training_seconds")}

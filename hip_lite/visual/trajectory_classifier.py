@@ -18,14 +18,15 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from hip_lite.visual import diffusion
 from hip_lite.core.cache import ArtifactCache
-from hip_lite.envs.datasets import load_dataset
+from hip_lite.core.release import TrainedModel
 from hip_lite.core.scales import get_scale
-from hip_lite.core.training import TrainResult, released_run, train_resumable
+from hip_lite.core.training import TrainResult, train_resumable
+from hip_lite.core.weights import fingerprint
+from hip_lite.envs.datasets import load_dataset
+from hip_lite.visual import diffusion
+from hip_lite.visual.noise_model import timestep_embedding
 from hip_lite.visual.video_autoencoder import TriplaneAutoencoder, encode_video_dataset
-from hip_lite.visual.video_diffusion import timestep_embedding
-from hip_lite.core.weights import fingerprint, load_weights, save_weights
 
 CODE_VERSION = "trajectory-classifier-1"
 SWAPS = 5
@@ -102,8 +103,14 @@ def encode_negatives(autoencoder: TriplaneAutoencoder, env: str, train_tasks: in
     return latents
 
 
-def _identity(cfg: TrajectoryClassifierConfig, autoencoder: TriplaneAutoencoder) -> dict:
+def _identity(cfg: TrajectoryClassifierConfig, model: nn.Module | None, autoencoder: TriplaneAutoencoder) -> dict:
+    """The config and exactly which autoencoder's latents it classifies."""
     return {**asdict(cfg), "autoencoder": fingerprint(autoencoder)}
+
+
+def _build(cfg: TrajectoryClassifierConfig, autoencoder: TriplaneAutoencoder) -> TrajectoryClassifier:
+    heights = tuple(shape[0] for shape in autoencoder.plane_shapes())
+    return TrajectoryClassifier(cfg, autoencoder.cfg.latent_channels, heights)
 
 
 def train_trajectory_classifier(cfg: TrajectoryClassifierConfig, autoencoder: TriplaneAutoencoder,
@@ -111,8 +118,7 @@ def train_trajectory_classifier(cfg: TrajectoryClassifierConfig, autoencoder: Tr
                                 cache: ArtifactCache | None = None) -> TrainResult:
     """BCE on (real, swapped) latent pairs, standardised as the diffusion model sees them, noised to a random k."""
     torch.manual_seed(cfg.seed)
-    heights = tuple(shape[0] for shape in autoencoder.plane_shapes())
-    model = TrajectoryClassifier(cfg, autoencoder.cfg.latent_channels, heights)
+    model = _build(cfg, autoencoder)
 
     def make_loss(_):
         data = encode_video_dataset(autoencoder, cfg.env, cfg.train_tasks, cfg.seed, workers, cache)
@@ -130,10 +136,10 @@ def train_trajectory_classifier(cfg: TrajectoryClassifierConfig, autoencoder: Tr
             return F.binary_cross_entropy_with_logits(net(diffusion.q_sample(z0, k, noise), k), labels)
         return loss_fn
 
-    identity = _identity(cfg, autoencoder)
+    identity = _identity(cfg, model, autoencoder)
     # without a training cache (a fresh machine), the released weights of this very model are the run
     return train_resumable("trajectory_classifier", identity, CODE_VERSION, model, make_loss, cfg.steps, cfg.lr,
-                           0.01, cfg.seed, minutes, cache, warm_start=released_run(weights_name(cfg.env), identity))
+                           0.01, cfg.seed, minutes, cache, warm_start=MODEL.warm_start(identity, cfg.env))
 
 
 @torch.no_grad()
@@ -144,24 +150,10 @@ def accuracy(model: TrajectoryClassifier, real: torch.Tensor, fake: torch.Tensor
     return 0.5 * (float((model(real, steps) > 0).float().mean()) + float((model(fake, steps) < 0).float().mean()))
 
 
-def weights_name(env: str) -> str:
-    return f"trajectory_classifier-{env}"
-
-
-def retrain_command(env: str) -> str:
-    return f"python -m hip_lite train trajectory-classifier --env {env} --scale full --release"
-
-
-def release(result: TrainResult, autoencoder: TriplaneAutoencoder) -> None:
-    cfg = result.model.cfg
-    save_weights(weights_name(cfg.env), result.model.state_dict(), _identity(cfg, autoencoder),
-                 retrain_command=retrain_command(cfg.env), training_curve=result.log.curve(),
-                 training_seconds=round(result.log.seconds[-1], 1))
+MODEL = TrainedModel("trajectory-classifier", "trajectory_classifier-{env}", config=trajectory_classifier_config,
+                     build=_build, identity=_identity, train=train_trajectory_classifier)
 
 
 def load_released(env: str, autoencoder: TriplaneAutoencoder) -> TrajectoryClassifier:
-    cfg = trajectory_classifier_config(env, "full")
-    heights = tuple(shape[0] for shape in autoencoder.plane_shapes())
-    model = TrajectoryClassifier(cfg, autoencoder.cfg.latent_channels, heights)
-    model.load_state_dict(load_weights(weights_name(env), _identity(cfg, autoencoder), retrain_command(env)))
-    return model.eval()
+    """The released full-scale g_psi of `env`, which reads `autoencoder`'s latents."""
+    return MODEL.load_released(env, autoencoder)

@@ -31,10 +31,11 @@ from torch import nn
 from torch.nn import functional as F
 
 from hip_lite.core.cache import ArtifactCache
-from hip_lite.envs.datasets import load_dataset
+from hip_lite.core.release import TrainedModel
 from hip_lite.core.scales import FRAMES_PER_SUBGOAL, get_scale
-from hip_lite.core.training import TrainResult, released_run, train_resumable
-from hip_lite.core.weights import fingerprint, load_weights, save_weights
+from hip_lite.core.training import TrainResult, train_resumable
+from hip_lite.core.weights import fingerprint
+from hip_lite.envs.datasets import load_dataset
 
 CODE_VERSION = "video-autoencoder-2"  # 2: foreground-weighted loss
 
@@ -225,10 +226,10 @@ def train_autoencoder(cfg: AutoencoderConfig, minutes: float | None = None, work
     # without a training cache (a fresh machine), the released weights of this very model are the run
     return train_resumable("video_autoencoder", _identity(cfg), CODE_VERSION, model, make_loss, cfg.steps,
                            cfg.lr, 0.0, cfg.seed, minutes, cache, extendable=True,
-                           warm_start=released_run(weights_name(cfg.env), _identity(cfg)))
+                           warm_start=MODEL.warm_start(_identity(cfg), cfg.env))
 
 
-def _identity(cfg: AutoencoderConfig) -> dict:
+def _identity(cfg: AutoencoderConfig, model: nn.Module | None = None) -> dict:
     """The config less the step budget (a longer run continues a finished one), and less `foreground`
     at its default (the models released before that field existed keep their identity)."""
     return {k: v for k, v in asdict(cfg).items()
@@ -258,22 +259,10 @@ def encode_video_dataset(autoencoder: TriplaneAutoencoder, env: str, train_tasks
     return latents
 
 
-def weights_name(env: str) -> str:
-    return f"video_autoencoder-{env}"
-
-
-def retrain_command(env: str) -> str:
-    return f"python -m hip_lite train video-autoencoder --env {env} --scale full --release"
-
-
-def release(result: TrainResult) -> None:
-    cfg = result.model.cfg
-    save_weights(weights_name(cfg.env), result.model.state_dict(), _identity(cfg), retrain_command=retrain_command(cfg.env),
-                 training_curve=result.log.curve(), training_seconds=round(result.log.seconds[-1], 1))
+MODEL = TrainedModel("video-autoencoder", "video_autoencoder-{env}", config=autoencoder_config,
+                     build=TriplaneAutoencoder, identity=_identity, train=train_autoencoder)
 
 
 def load_released(env: str) -> TriplaneAutoencoder:
-    cfg = autoencoder_config(env, "full")
-    model = TriplaneAutoencoder(cfg)
-    model.load_state_dict(load_weights(weights_name(env), _identity(cfg), retrain_command(env)))
-    return model.eval()
+    """The released full-scale v_enc of `env`."""
+    return MODEL.load_released(env)

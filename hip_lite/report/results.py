@@ -1,0 +1,119 @@
+"""The committed full-scale results: a notebook's closing block, and each notebook's headline across domains
+beside the paper's numbers.
+
+At full scale a notebook saves its result to figures/<name>.result.json (`commit_result`); at every scale
+it then shows the committed one, or says which command makes it. Below full scale a run can so show the
+committed full-scale numbers beside its own small ones (`committed_beside`).
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+from hip_lite.core.figures import load_provenance, load_result, save_result
+from hip_lite.core.scales import get_scale
+from hip_lite.planners.evaluation import percent_mean_and_stderr
+from hip_lite.report.paper import PAPER_SECONDS_PER_SUBGOAL, paper_success
+from hip_lite.visual.plan_evaluation import BEST_OF_8_SETTING, HIP_SETTING
+
+
+def reproduce_command(notebook: str) -> str:
+    """The command that runs notebook `notebook` ("03") at full scale."""
+    return f"python -m hip_lite reproduce --scale full --only {notebook}"
+
+
+def commit_result(name: str, scale: str, data: Callable[[], dict], notebook: str, *, seeds, tasks,
+                  label: str = "", **fields) -> dict | None:
+    """A notebook's closing block: at full scale save `data()` as the committed result `name` (with its
+    provenance: seeds, tasks, `fields`); then return the committed full-scale result, or, where there is
+    none yet, print (after `label`) the command that makes it and return None."""
+    if get_scale(scale).name == "full":
+        save_result(data(), name, scale, seeds=seeds, tasks=tasks, **fields)
+    committed = load_result(name, "full")
+    if committed is None:
+        print(f"{label}no full-scale result committed yet: run `{reproduce_command(notebook)}`")
+    return committed
+
+
+def committed_beside(name: str, scale: str) -> dict | None:
+    """The committed full-scale result `name`, to show beside a smaller run's numbers; None at full scale
+    (the run is that result) or where none is committed."""
+    return None if get_scale(scale).name == "full" else load_result(name, "full")
+
+
+def with_committed_history(curve: list[dict], name: str) -> list[dict]:
+    """`with_earlier_points` of the committed result `name`'s training curve, marked with its commit."""
+    committed = (load_result(name, "full") or {}).get("training_curve")
+    return with_earlier_points(curve, committed, (load_provenance(name, "full") or {}).get("commit"))
+
+
+def with_earlier_points(curve: list[dict], committed: list[dict] | None, commit: str | None) -> list[dict]:
+    """`curve` preceded by the points of a committed curve below its first step, each marked with the
+    commit that measured it (a point already marked keeps its mark). A machine whose cache lacks a
+    model's early snapshots (only every fourth ships, and paint-block's only from 32,000 steps) so
+    keeps the whole training history in the result it commits."""
+    if not curve or not committed:
+        return curve
+    first = min(p["step"] for p in curve)
+    return [{"measured_at": commit, **p} for p in committed if p["step"] < first] + curve
+
+
+def visual_planning_lines(committed: dict, env: str) -> list[str]:
+    """Notebook 03's committed full-scale numbers for `env`, as lines to print: its guided plans beside
+    the references, beside the first (ungrounded) release where that has a committed result too, and the
+    sampling time beside the paper's."""
+    hip = committed["settings"][HIP_SETTING]
+    lines = [f"full scale, {committed['cases']} unseen-task subgoals: FVD-proxy {hip['fvd_proxy']:.1f} "
+             f"(shuffled real frames {committed['shuffled_fvd_proxy']:.1f}, still first frame {committed['still_fvd_proxy']:.1f}), "
+             f"final-frame error {hip['final_frame_error']:.1f} (still first frame {committed['still_final_frame_error']:.1f}), "
+             f"plan success {hip['plan_success']:.2f}"]
+    if "pick_error_cm" in hip:
+        lines.append(f"pick / place error {hip['pick_error_cm']:.1f} / {hip['place_error_cm']:.1f} cm "
+                     f"(another case's oracle trajectory: {hip['shuffled_pick_error_cm']:.1f} / {hip['shuffled_place_error_cm']:.1f} cm)")
+    first = load_result(f"visual_planning_{env}_ungrounded", "full")
+    if first is not None:     # the first release, before grounding (its committed result)
+        was = first["settings"][HIP_SETTING]
+        lines.append(f"{'':<28}{'first release (ungrounded)':>28}{'grounded (released)':>22}")
+        for key, label in [("plan_success", "plan success"), ("pick_error_cm", "pick error (cm)"),
+                           ("place_error_cm", "place error (cm)"), ("fvd_proxy", "FVD-proxy"),
+                           ("final_frame_error", "final-frame error")]:
+            lines.append(f"  {label:<26}{was[key]:>28.2f}{hip[key]:>22.2f}")
+    lines.append(f"sampling time per subgoal (25 DDIM steps, this machine's CPU): "
+                 f"{committed['seconds_per_subgoal']['25']:.2f} s; paper {PAPER_SECONDS_PER_SUBGOAL} s on a GPU")
+    return lines
+
+
+def visual_planning_summary(env_names, steps: int = 25) -> list[dict]:
+    """Notebook 03's headline numbers at full scale, one row per domain with a committed result
+    (`figures/visual_planning_<env>.result.json`): plan success (one draw, and best of 8), FVD-proxy
+    beside shuffled real trajectories, final-frame error beside a still video, sampling time with
+    `steps` DDIM steps (the planner's default) against the paper's 7.32 s on a GPU."""
+    rows = []
+    for env in env_names:
+        result = load_result(f"visual_planning_{env}", "full")
+        if result is None:
+            continue
+        hip = result["settings"][HIP_SETTING]
+        rows.append({"env": env, "cases": result["cases"], "model_steps": result["training_curve"][-1]["step"],
+                     "plan_success": hip["plan_success"],
+                     "best_of_8": result["settings"].get(BEST_OF_8_SETTING, {}).get("plan_success"),
+                     "fvd_proxy": hip["fvd_proxy"], "shuffled_fvd_proxy": result["shuffled_fvd_proxy"],
+                     "final_frame_error": hip["final_frame_error"],
+                     "still_final_frame_error": result["still_final_frame_error"],
+                     "seconds_per_subgoal": result["seconds_per_subgoal"][str(steps)],
+                     "paper_seconds_per_subgoal": result["paper_seconds_per_subgoal"]})
+    return rows
+
+
+def hip_summary(env_names) -> list[dict]:
+    """Notebook 05's headline at full scale, one row per domain and planner with a committed result
+    (`figures/hip_<env>.result.json`): success in % on each split as (mean, standard error over seeds),
+    beside the paper's (None where it reports none)."""
+    rows = []
+    for env in env_names:
+        result = load_result(f"hip_{env}", "full")
+        for planner, by_split in (result or {}).get("success", {}).items():
+            row = {"env": env, "planner": planner}
+            for split, values in by_split.items():
+                row[split], row[f"paper_{split}"] = percent_mean_and_stderr(values), paper_success(planner, env, split)
+            rows.append(row)
+    return rows

@@ -1,4 +1,4 @@
-"""The one release mechanism, the `train` registry, the closing block, and what the move to folders kept."""
+"""The one release mechanism, the `train` registry, the per-domain settings, and what the move to folders kept."""
 import sys
 import types
 from dataclasses import dataclass
@@ -11,6 +11,7 @@ from hip_lite.core.cache import ArtifactCache
 from hip_lite.core.release import TrainedModel
 from hip_lite.core.training import TrainLog, TrainResult
 from hip_lite.core.weights import WeightsError, weights_info
+from hip_lite.envs import DOMAINS, SETTINGS, domain_settings
 from hip_lite.models import TRAINABLE, train_model
 from hip_lite.report import results
 
@@ -86,6 +87,13 @@ def test_cache_entries_pickled_under_the_old_module_names_still_load(tmp_path, m
     assert b"hip_lite.training" in path.read_bytes() and "hip_lite.training" not in sys.modules
     loaded = cache.load("run.checkpoint", {"a": 1}, "v1")
     assert isinstance(loaded["log"], training.TrainLog) and loaded["log"].steps_done == 3
+
+
+def test_every_domain_has_one_settings_entry():
+    assert list(SETTINGS) == list(DOMAINS)
+    assert domain_settings("paint-block").diffusion == {"steps": 48000}
+    with pytest.raises(ValueError, match="valid envs: paint-block, object-arrange, kitchen-tasks"):
+        domain_settings("nope")
 
 
 def test_the_closing_block_saves_only_at_full_scale_and_names_the_command(isolated_outputs, monkeypatch, capsys):

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from hip_lite.core.cache import ArtifactCache
-from hip_lite.envs import get_domain
+from hip_lite.envs import DOMAINS, get_domain
 from hip_lite.envs.base import words
 from hip_lite.envs.datasets import OracleDataset, load_dataset
 from hip_lite.task import language, proposer
@@ -34,9 +34,9 @@ def test_vocabulary_rejects_unknown_words():
 def test_corpus_is_text_from_seen_train_tasks_of_every_domain():
     pairs = language.corpus(20)
     assert len(pairs) >= 3 * 60 and all(isinstance(g, str) and isinstance(w, str) for g, w in pairs)
-    parsed = {name: 0 for name in language.CORPUS_DOMAINS}
+    parsed = {name: 0 for name in DOMAINS}
     for goal, subgoal in pairs:
-        for name in language.CORPUS_DOMAINS:   # each pair parses in exactly one domain's grammar
+        for name in DOMAINS:   # each pair parses in exactly one domain's grammar
             try:
                 get_domain(name).parse_goal(goal)
             except ValueError:

@@ -7,11 +7,11 @@ import torch
 
 from hip_lite.action import inverse_dynamics
 from hip_lite.core.weights import WeightsError
-from hip_lite.envs import get_domain
+from hip_lite.envs import SETTINGS, get_domain
 from hip_lite.report import results
 from hip_lite.task import language
 from hip_lite.task.video_likelihood import elbo_choice
-from hip_lite.visual import diffusion, noise_model, video_diffusion
+from hip_lite.visual import diffusion, video_diffusion
 from hip_lite.visual import plan_evaluation as pe
 from hip_lite.visual import trajectory_classifier as tc
 from hip_lite.visual import video_autoencoder as vae
@@ -271,9 +271,10 @@ def test_a_full_scale_notebook_refuses_a_part_trained_video_model(monkeypatch):
     """Notebook 03 at full scale evaluates finished models: one released below its step budget is a clear
     error naming the command that trains it on, not hours of training inside the notebook."""
     done = video_diffusion.released_steps("object-arrange")
-    monkeypatch.setitem(noise_model.FULL_STEPS, "object-arrange", done)
+    budget = lambda steps: replace(SETTINGS["object-arrange"], diffusion={"steps": steps})
+    monkeypatch.setitem(SETTINGS, "object-arrange", budget(done))
     video_diffusion.require_released("object-arrange")
-    monkeypatch.setitem(noise_model.FULL_STEPS, "object-arrange", done + 1000)
+    monkeypatch.setitem(SETTINGS, "object-arrange", budget(done + 1000))
     with pytest.raises(WeightsError, match="train video-diffusion --env object-arrange"):
         video_diffusion.require_released("object-arrange")
 

@@ -1,33 +1,22 @@
 """The paper's numbers that the notebooks show beside ours (transcribed from the HiP paper, NeurIPS 2023).
 
-Success rates in %, (mean, standard error) over the paper's 4 seeds and 1000 tasks per split.
-Kitchen-tasks reports subtask completion. Only what a notebook compares against is kept here.
+Each domain's results sit in its settings (`envs.SETTINGS`: Table 1, the refinement ablation); here are
+the lookups, and what belongs to no one domain. Success rates in %, (mean, standard error) over the
+paper's 4 seeds and 1000 tasks per split; kitchen-tasks reports subtask completion.
 """
 from __future__ import annotations
 
+from hip_lite.envs import domain_settings
+from hip_lite.envs.settings import PaperNumber
+
 PAPER_SECONDS_PER_SUBGOAL = 7.32   # sampling one video plan, on the paper's GPU (its runtime table)
 
-# Table 1: long-horizon task success, by planner, domain and split
-HIP_SUCCESS = {
-    "hip": {
-        ("paint-block", "seen"): (74.3, 1.9), ("paint-block", "unseen"): (72.8, 1.7),
-        ("object-arrange", "seen"): (75.0, 2.8), ("object-arrange", "unseen"): (75.4, 2.6),
-        ("kitchen-tasks", "seen"): (85.8, 9.4), ("kitchen-tasks", "unseen"): (83.5, 10.2),
-    },
-    "hip-oracle-subgoals": {
-        ("paint-block", "seen"): (81.2, 1.8), ("paint-block", "unseen"): (79.6, 1.9),
-        ("object-arrange", "seen"): (91.8, 2.9), ("object-arrange", "unseen"): (92.3, 2.3),
-        ("kitchen-tasks", "seen"): (92.8, 7.1), ("kitchen-tasks", "unseen"): (89.8, 7.6),
-    },
-}
 
-# Appendix: visual-plan refinement on paint-block, unseen tasks
-VISUAL_REFINEMENT_PAINT_BLOCK_UNSEEN = {
-    "hip": (72.8, 1.7),                        # g_psi gradient guidance
-    "hip-no-visual-refinement": (71.1, 1.3),
-}
+def paper_success(planner: str, env: str, split: str) -> PaperNumber | None:
+    """(mean, standard error) in % that the paper reports for `planner` (Table 1), or None if it reports none."""
+    return domain_settings(env).paper_success.get((planner, split))
 
 
-def paper_success(planner: str, env: str, split: str) -> tuple[float, float] | None:
-    """(mean, standard error) in % that the paper reports for `planner`, or None if it reports none."""
-    return HIP_SUCCESS.get(planner, {}).get((env, split))
+def paper_refinement(env: str) -> dict[str, PaperNumber]:
+    """The paper's refinement ablation on `env`'s unseen tasks (appendix E.3), by planner; empty where it has none."""
+    return domain_settings(env).paper_refinement

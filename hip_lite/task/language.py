@@ -24,7 +24,7 @@ from hip_lite.core.cache import ArtifactCache
 from hip_lite.core.release import TrainedModel, time_record
 from hip_lite.core.scales import get_scale
 from hip_lite.core.training import TrainResult, train_resumable
-from hip_lite.envs import get_domain
+from hip_lite.envs import DOMAINS
 from hip_lite.envs.base import words
 
 PAD, BOS, SEP, EOS = "<pad>", "<bos>", "<sep>", "<eos>"
@@ -50,15 +50,10 @@ def language_model_config(scale: str) -> LanguageModelConfig:
     return full if get_scale(scale).name == "full" else replace(full, train_tasks=64, steps=200)
 
 
-# The domains whose goals and plans the LM reads. The released LM was trained before object-arrange
-# existed; the domain joins when the LM is retrained with all three domains (one retraining, since the
-# LM's fingerprint is part of f_phi's and the video model's identity, so both retrain after it).
-CORPUS_DOMAINS = ("paint-block", "object-arrange", "kitchen-tasks")
-
-
 def corpus(train_tasks: int, seed: int = 0) -> list[tuple[str, str]]:
-    """(goal, subgoal) pairs from the plans of `train_tasks` seen tasks of each CORPUS_DOMAINS domain (text only)."""
-    return [(domain.goal_text(task), w) for domain in map(get_domain, CORPUS_DOMAINS)
+    """(goal, subgoal) pairs from the plans of `train_tasks` seen tasks of every domain (text only). A new
+    domain so retrains the LM, and then f_phi and the video models, whose identities hold its fingerprint."""
+    return [(domain.goal_text(task), w) for domain in DOMAINS.values()
             for task in domain.sample_tasks("seen", train_tasks, seed, purpose="train") for w in domain.plan_of(task)]
 
 

@@ -22,6 +22,7 @@ from hip_lite.core.release import TrainedModel
 from hip_lite.core.scales import get_scale
 from hip_lite.core.training import TrainResult, train_resumable
 from hip_lite.core.weights import fingerprint
+from hip_lite.envs import domain_settings
 from hip_lite.envs.base import words
 from hip_lite.envs.datasets import OracleDataset, load_dataset
 from hip_lite.task.language import LanguageModel
@@ -50,15 +51,11 @@ class ClassifierConfig:
 # Fields added after the first f_phi releases: left out of the identity at these values, so that
 # those releases (paint-block, kitchen-tasks) still load.
 _LATER_FIELDS = {"readout": "mlp", "mirror": False}
-# object-arrange: the pooled-feature MLP never learned it (it stayed at the image-blind rule's
-# accuracy, see `goal_order_accuracy`), so it gets the decoder on pretrained image tokens, mirrored
-# images and more steps.
-_DOMAIN_FULL = {"object-arrange": dict(readout="decoder", mirror=True, steps=6000)}
 
 
 def classifier_config(env: str, scale: str, train_tasks: int | None = None) -> ClassifierConfig:
-    """`full` (1000 train tasks, 2000 steps; object-arrange see `_DOMAIN_FULL`) or `ci` (the ci dataset, 150 steps)."""
-    full = ClassifierConfig(env=env, **_DOMAIN_FULL.get(env, {}))
+    """`full` (1000 train tasks, 2000 steps; the domain's settings: `envs.SETTINGS`) or `ci` (the ci dataset, 150 steps)."""
+    full = ClassifierConfig(env=env, **domain_settings(env).classifier)
     cfg = full if get_scale(scale).name == "full" else replace(full, train_tasks=get_scale(scale).train_tasks,
                                                                  steps=150)
     return cfg if train_tasks is None else replace(cfg, train_tasks=train_tasks)

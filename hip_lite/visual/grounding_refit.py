@@ -8,7 +8,7 @@ generate at will.
 
 What. A `PixelGroundingHead` (the same text query, keys from the first frame's pixels rather than its
 latent) fitted alone (`grounding.fit_early_stopped`) on the first frames of the video model's 1,000
-training tasks and `REFIT_TASKS` more seen tasks (another seed), keeping the weights that find the most
+training tasks and its domain's `refit_tasks` more seen tasks (`envs.SETTINGS`) (another seed), keeping the weights that find the most
 cells of 100 other seen tasks; unseen tasks are never looked at. The noise model is unchanged: it reads
 this head's pick and place maps where it read its own head's (`VideoPlanner.grounding_logits`), and its
 own head still gives the free maps. `VideoPlanner.released` uses the released one where there is one;
@@ -25,11 +25,12 @@ from hip_lite.core.release import TrainedModel
 from hip_lite.core.scales import get_scale
 from hip_lite.core.training import TrainLog, TrainResult
 from hip_lite.core.weights import WeightsError, fingerprint
+from hip_lite.envs import domain_settings
 from hip_lite.envs.datasets import load_dataset
 from hip_lite.visual.grounding import PixelGroundingHead, cell_accuracy, dataset_cells, fit_early_stopped, frame_pixels
 from hip_lite.visual.noise_model import SubgoalTokens, TextEncoder, diffusion_config
 
-REFIT_TASKS = {"paint-block": 3000, "object-arrange": 3000}   # extra seen tasks at full scale
+OTHER_REFIT_TASKS = 3000   # extra seen tasks at full scale for a domain whose planner keeps its own head
 EXTRA_SEED, VALIDATION_SEED = 1, 5   # the video model trained on seed 0's tasks
 
 
@@ -37,7 +38,7 @@ def refit_config(env: str, scale: str) -> dict:
     """Which clips the refit reads (`(tasks, seed, split)` per set) and how long it fits."""
     full = get_scale(scale).name == "full"
     train_tasks = diffusion_config(env, scale).train_tasks
-    extra = REFIT_TASKS.get(env, 3000) if full else 16
+    extra = (domain_settings(env).refit_tasks or OTHER_REFIT_TASKS) if full else 16
     return {"env": env, "train": [(train_tasks, 0, "seen"), (extra, EXTRA_SEED, "seen")],
             "validation": (100 if full else 8, VALIDATION_SEED, "seen"), "steps": 4000 if full else 100,
             "lr": 1e-3, "batch": 64, "check_every": 250 if full else 25, "seed": 0}
@@ -98,8 +99,8 @@ MODEL = TrainedModel("grounding-refit", "grounding_refit-{env}", config=refit_co
 
 
 def load_released(env: str, lm: TextEncoder) -> PixelGroundingHead | None:
-    """The released head of `env`, or None where `env` has none (`REFIT_TASKS`)."""
-    if env not in REFIT_TASKS:
+    """The released head of `env`, or None where its planner keeps the video model's own (`refit_tasks`)."""
+    if domain_settings(env).refit_tasks is None:
         return None
     return MODEL.load_released(env, lm).requires_grad_(False)
 

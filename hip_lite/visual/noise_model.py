@@ -28,6 +28,7 @@ from torch.nn import functional as F
 
 from hip_lite.core.scales import get_scale
 from hip_lite.core.weights import fingerprint
+from hip_lite.envs import domain_settings
 from hip_lite.visual import diffusion
 from hip_lite.visual.grounding import GroundingHead, grounding_loss
 from hip_lite.visual.video_autoencoder import TriplaneAutoencoder
@@ -52,7 +53,7 @@ class DiffusionConfig:
     p_uncond: float = 0.1      # probability of the null text token in training
     steps: int = 32000         # a budget, not the model's identity: raise it and rerun to train on
                                # (a fresh machine continues from the released weights); per domain at
-                               # full scale: `FULL_STEPS`
+                               # full scale: its domain settings (`envs.SETTINGS`)
     batch_size: int = 32
     lr: float = 3e-4
     ema: float = 0.999
@@ -67,14 +68,9 @@ class DiffusionConfig:
 _LATER_FIELDS = {"grounding_heads": 0, "grounding_weight": 1.0}
 
 
-# Step budgets at full scale where they differ from the default. Paint-block's plan success was still
-# climbing at 32,000 steps (0.30, 0.39, 0.43 at 28k, 30k, 32k: notebook 03's curve), so it trains on. Its
-# first 12,000 steps were without grounding, the rest grounded (`grow`).
-FULL_STEPS = {"paint-block": 48000}
-
-
 def diffusion_config(env: str, scale: str) -> DiffusionConfig:
-    full = DiffusionConfig(env=env, steps=FULL_STEPS.get(env, DiffusionConfig.steps))
+    """`full` (the domain's step budget: `envs.SETTINGS`) or `ci` (a tiny net for 100 steps)."""
+    full = DiffusionConfig(env=env, **domain_settings(env).diffusion)
     if get_scale(scale).name == "full":
         return full
     # ci: a tiny net for 100 steps; lr 1e-3 so that its loss visibly falls in that time (at 3e-4 it

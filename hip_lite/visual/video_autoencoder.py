@@ -35,6 +35,7 @@ from hip_lite.core.release import TrainedModel
 from hip_lite.core.scales import FRAMES_PER_SUBGOAL, get_scale
 from hip_lite.core.training import TrainResult, train_resumable
 from hip_lite.core.weights import fingerprint
+from hip_lite.envs import domain_settings
 from hip_lite.envs.datasets import load_dataset
 
 CODE_VERSION = "video-autoencoder-2"  # 2: foreground-weighted loss
@@ -55,7 +56,8 @@ class AutoencoderConfig:
 
 
 def autoencoder_config(env: str, scale: str) -> AutoencoderConfig:
-    full = AutoencoderConfig(env=env, foreground="motion" if env == "kitchen-tasks" else "table-colour")
+    """`full` (with the domain's foreground: `envs.SETTINGS`) or `ci` (a narrow net for 60 steps)."""
+    full = AutoencoderConfig(env=env, **domain_settings(env).autoencoder)
     if get_scale(scale).name == "full":
         return full
     return replace(full, train_tasks=get_scale(scale).train_tasks, steps=60, width=16)

@@ -175,7 +175,7 @@ def load_released(env: str, autoencoder: TriplaneAutoencoder, lm: TextEncoder) -
 
 
 def released_steps(env: str) -> int:
-    """How many steps the released model of `env` has trained (its budget may be larger: `noise_model.FULL_STEPS`)."""
+    """How many steps the released model of `env` has trained (its budget may be larger: its domain settings)."""
     return TrainLog.from_curve(MODEL.released_info(env)["training_curve"]).steps_done
 
 

@@ -16,6 +16,7 @@ from hip_lite.visual import plan_evaluation as pe
 from hip_lite.visual import trajectory_classifier as tc
 from hip_lite.visual import video_autoencoder as vae
 from hip_lite.visual import video_planner as vp
+from hip_lite.visual.guidance import HIP_SETTING
 from hip_lite.visual.noise_model import DiffusionConfig, VideoDiffusion
 from hip_lite.visual.trajectory_classifier import TrajectoryClassifier, TrajectoryClassifierConfig, swap_neighbours
 from hip_lite.visual.video_autoencoder import (AutoencoderConfig, TriplaneAutoencoder, autoencoder_config, foreground_weights,
@@ -293,7 +294,7 @@ def test_a_curve_keeps_the_committed_points_below_its_first_step_marked_with_the
 def test_committed_summary_reads_each_domains_result_and_skips_missing_ones(monkeypatch):
 
     hip = {"plan_success": 0.5, "fvd_proxy": 0.4, "final_frame_error": 4.0}
-    result = {"cases": 100, "settings": {pe.HIP_SETTING: hip}, "shuffled_fvd_proxy": 14.0,
+    result = {"cases": 100, "settings": {HIP_SETTING: hip}, "shuffled_fvd_proxy": 14.0,
               "still_final_frame_error": 4.1, "seconds_per_subgoal": {"10": 0.3, "25": 0.6},
               "paper_seconds_per_subgoal": 7.32, "training_curve": [{"step": 30000}, {"step": 32000}]}
     monkeypatch.setattr(results, "load_result", lambda name, scale="full":

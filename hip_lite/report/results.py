@@ -13,7 +13,7 @@ from hip_lite.core.figures import load_provenance, load_result, save_result
 from hip_lite.core.scales import get_scale
 from hip_lite.planners.evaluation import percent_mean_and_stderr
 from hip_lite.report.paper import PAPER_SECONDS_PER_SUBGOAL, paper_success
-from hip_lite.visual.plan_evaluation import BEST_OF_8_SETTING, HIP_SETTING
+from hip_lite.visual.guidance import BEST_OF_8_SETTING, HIP_SETTING
 
 
 def reproduce_command(notebook: str) -> str:

@@ -9,7 +9,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from hip_lite.visual.plan_evaluation import HIP_SETTING
+from hip_lite.visual.guidance import HIP_SETTING
 
 
 def frame_strip(frames: np.ndarray, n: int = 8, ax=None, title: str | None = None):

@@ -49,16 +49,6 @@ def unseen_subgoal_cases(env_name: str, n_tasks: int, seed: int = 0, split: str 
     return cases
 
 
-# Notebook 03's guidance settings by name, (omega, omega') of eps_hat; the HiP default first
-HIP_SETTING = "omega=4, omega'=1 (HiP)"
-BEST_OF_8_SETTING = "omega=4, omega'=1, best of 8"    # HIP_SETTING, refined by selection (`BestOfK`)
-GUIDANCE_SETTINGS = {HIP_SETTING: dict(omega=4.0, omega_prime=1.0),
-                     "omega=4, omega'=0 (no refinement)": dict(omega=4.0, omega_prime=0.0),
-                     "omega=8, omega'=1 (stronger CFG)": dict(omega=8.0, omega_prime=1.0),
-                     "omega=1, omega'=1 (no CFG)": dict(omega=1.0, omega_prime=1.0),
-                     "omega=0 (unconditional)": dict(omega=0.0, omega_prime=0.0)}
-
-
 # What executing a plan did, best outcome first: the subgoal achieved; the oracle's object held but the
 # subgoal not achieved (dropped short, or carried to the wrong place); some other object held; nothing held.
 OUTCOMES = ("done", "misplaced", "wrong object", "no grasp")

@@ -17,6 +17,9 @@ from hip_lite.visual.video_autoencoder import TriplaneAutoencoder, tiled_first_f
 
 
 class VideoPlanner:
+    """tau_x ~ p_phi(tau_x | w, x_1): guided DDIM over the tri-plane latent (CFG weight omega, g_psi's
+    gradient weight omega'), decoded to frames."""
+
     def __init__(self, autoencoder: TriplaneAutoencoder, model: VideoDiffusion, tokens: SubgoalTokens,
                  classifier: TrajectoryClassifier | None = None, omega: float = 4.0, omega_prime: float = 1.0,
                  steps: int = 25, pick_place_head: PixelGroundingHead | None = None):

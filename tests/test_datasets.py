@@ -35,3 +35,11 @@ def test_dataset_is_cached_and_train_tasks_are_seen(tmp_path, paint_block):
     for goal in first.goals:
         colors, _ = paint_block.parse_goal(goal)
         assert paint_block.split_of(type("T", (), {"colors": colors})()) == "seen"
+
+
+def test_the_datasets_code_version_is_the_simulator_not_the_model_settings():
+    """Raising a model's step budget (its domain settings) must not regenerate the oracle datasets."""
+    from hip_lite.envs.datasets import CODE
+
+    assert {"envs/oracle.py", "envs/robot.py", "envs/paint_block.py", "envs/datasets.py"} <= set(CODE)
+    assert not {"envs/settings.py", "envs/__init__.py"} & set(CODE)

@@ -15,13 +15,17 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from hip_lite import PACKAGE_DIR
 from hip_lite.core.cache import ArtifactCache, source_hash
 from hip_lite.core.parallel import chunks, parallel_map
 from hip_lite.core.scales import FRAMES_PER_SUBGOAL
 from hip_lite.envs import get_domain
 from hip_lite.envs.oracle import oracle_episode
 
-CODE = ("envs",)   # the simulator side, the oracle and this module
+# What an oracle dataset is built by (its cache entries' code version): the simulator's modules, not the
+# per-domain model settings beside them (envs/__init__.py, envs/settings.py), which a model's budget changes
+CODE = tuple(sorted(str(path.relative_to(PACKAGE_DIR)) for path in (PACKAGE_DIR / "envs").glob("*.py")
+                    if path.name not in ("__init__.py", "settings.py")))
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,7 @@
 import numpy as np
 
 from hip_lite.core.cache import ArtifactCache
-from hip_lite.envs.datasets import load_dataset
+from hip_lite.envs.datasets import CODE, load_dataset
 from hip_lite.envs.robot import actions_from_states
 
 
@@ -39,7 +39,5 @@ def test_dataset_is_cached_and_train_tasks_are_seen(tmp_path, paint_block):
 
 def test_the_datasets_code_version_is_the_simulator_not_the_model_settings():
     """Raising a model's step budget (its domain settings) must not regenerate the oracle datasets."""
-    from hip_lite.envs.datasets import CODE
-
     assert {"envs/oracle.py", "envs/robot.py", "envs/paint_block.py", "envs/datasets.py"} <= set(CODE)
     assert not {"envs/settings.py", "envs/__init__.py"} & set(CODE)

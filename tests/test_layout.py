@@ -1,7 +1,10 @@
-"""The package's layout: its layers import only downwards and its modules stay short."""
+"""The package's layout: its layers import only downwards, its modules stay short, the README maps them all."""
 import ast
+import re
+import subprocess
+import sys
 
-from hip_lite import PACKAGE_DIR
+from hip_lite import PACKAGE_DIR, REPO_ROOT
 
 # lowest first: a module may import its own layer and those before it
 LAYERS = ["core", "envs", "action", "visual", "task", "planners", "report", ""]
@@ -34,3 +37,31 @@ def test_modules_stay_short():
     long = {str(p.relative_to(PACKAGE_DIR)): n for p in PACKAGE_DIR.rglob("*.py")
             if (n := len(p.read_text().splitlines())) > 450}
     assert not long, long
+
+
+def test_the_readme_maps_every_module_of_the_tree():
+    readme = (REPO_ROOT / "README.md").read_text()
+    block = readme.split("## The package", 1)[1].split("```text", 1)[1].split("```", 1)[0]
+    named, folder = set(), ""
+    for line in block.splitlines():
+        indent, names = len(line) - len(line.lstrip()), re.split(r"\s{2,}", line.strip())[0]   # names, then what they are
+        if indent == 2:
+            folder = names if names.endswith("/") else ""
+        if indent in (2, 4):
+            named |= {(folder if indent == 4 else "") + n for n in re.findall(r"\b\w+\.py\b", names)}
+    tree = {str(p.relative_to(PACKAGE_DIR)) for p in PACKAGE_DIR.rglob("*.py") if p.name not in ("__init__.py", "__main__.py")}
+    assert tree - named == set(), f"modules the README does not map: {sorted(tree - named)}"
+    assert named - tree == set(), f"modules the README maps that do not exist: {sorted(named - tree)}"
+
+
+def test_only_the_video_model_flushes_denormal_floats():
+    """Importing the video model switches torch to flushing denormal floats for the whole process
+    (`visual.noise_model`); the other levels, the `train` registry, the planner registry and the report
+    must not import it, or models that never trained with it (and notebooks 02 and 04) would compute differently."""
+    probe = ("import importlib, sys, torch; importlib.import_module(sys.argv[1]); "
+             "print((torch.tensor([1e-39]) * 1.0).item() == 0.0)")
+    for module, flushes in [("hip_lite.models", False), ("hip_lite.planners", False), ("hip_lite.report.results", False),
+                            ("hip_lite.report.visualize", False), ("hip_lite.task.subgoal_classifier", False),
+                            ("hip_lite.action.inverse_dynamics", False), ("hip_lite.visual.noise_model", True)]:
+        out = subprocess.run([sys.executable, "-c", probe, module], capture_output=True, text=True, check=True)
+        assert out.stdout.strip() == str(flushes), module

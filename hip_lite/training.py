@@ -73,11 +73,10 @@ def released_run(weights: str, identity: Any) -> Callable[[], tuple[dict, TrainL
     """A `warm_start` for train_resumable: the released weights `weights`, with their loss curve as
     the log, when they were trained with exactly this `identity`; None otherwise."""
     def warm() -> tuple[dict, TrainLog] | None:
-        from hip_lite.weights import WeightsError, load_weights, weights_info
+        from hip_lite.weights import load_if_released, weights_info
 
-        try:
-            state = load_weights(weights, identity)
-        except WeightsError:
+        state = load_if_released(weights, identity)   # a corrupt release raises: it is named, not retrained
+        if state is None:
             return None
         curve = weights_info(weights).get("training_curve")   # the LM was released before curves were kept
         return state, TrainLog.from_curve(curve) if curve else TrainLog()

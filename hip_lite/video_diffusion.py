@@ -32,7 +32,7 @@ from hip_lite.language import LanguageModel
 from hip_lite.scales import get_scale
 from hip_lite.training import TrainLog, TrainResult, train_resumable
 from hip_lite.video_autoencoder import TriplaneAutoencoder, encode_video_dataset
-from hip_lite.weights import WeightsError, fingerprint, load_weights, save_weights, weights_info
+from hip_lite.weights import WeightsError, fingerprint, load_if_released, load_weights, save_weights, weights_info
 
 # A confident grounding head's softmax underflows to denormal floats, which x86 CPUs compute many times
 # slower; in the convolutions that read its maps they made a training step ~1.5x slower (object-arrange:
@@ -334,9 +334,8 @@ def train_diffusion(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: 
     def from_release() -> tuple[dict, TrainLog] | None:
         """Continue from the released weights when they are this very model (same identity); else a
         grounded model grows out of the same model without grounding (`_grown_from_ungrounded`)."""
-        try:
-            state = load_weights(weights_name(cfg.env), identity)
-        except WeightsError:
+        state = load_if_released(weights_name(cfg.env), identity)   # corrupt ones raise
+        if state is None:
             return _grown_from_ungrounded(cfg, autoencoder, lm, model, cache, training_data)
         # only the EMA ships: the raw network restarts from it, which costs little this late in training
         cache.save("video_diffusion.snapshot", {**identity, "step": int(state["ema_updates"])}, CODE_VERSION, state)
@@ -352,9 +351,7 @@ def _ungrounded_state(cfg: DiffusionConfig, autoencoder, lm, cache: ArtifactCach
     for name in ("video_diffusion", "video_diffusion.checkpoint"):    # a finished run, or one in progress
         if (run := cache.load(name, parent, CODE_VERSION)) is not None:
             return {k: v for k, v in run["model"].items() if not k.startswith("net.")}, run["log"]
-    try:
-        state = load_weights(weights_name(cfg.env), parent)
-    except WeightsError:
+    if (state := load_if_released(weights_name(cfg.env), parent)) is None:
         return None
     return state, TrainLog.from_curve(weights_info(weights_name(cfg.env))["training_curve"])
 

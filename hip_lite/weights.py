@@ -15,7 +15,7 @@ from dataclasses import asdict, is_dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from hip_lite import PACKAGE_DIR
+from hip_lite import PACKAGE_DIR, REPO_ROOT
 from hip_lite.cache import atomic_write_bytes
 from hip_lite.provenance import provenance
 
@@ -27,6 +27,10 @@ WEIGHTS_ENV_VAR = "HIP_LITE_WEIGHTS"
 
 class WeightsError(RuntimeError):
     """Released weights are missing, corrupt or were trained with another config."""
+
+
+class CorruptWeightsError(WeightsError):
+    """Released weights exist but are damaged: restore them, never silently retrain over them."""
 
 
 def weights_dir() -> Path:
@@ -64,13 +68,27 @@ def save_weights(name: str, state_dict: dict, config: Any, retrain_command: str,
     return path
 
 
+def _restore_hint(path: Path) -> str:
+    """How to get a damaged release file back: from git when it is the repository's copy."""
+    try:
+        return f"restore it with: git checkout -- {path.resolve().relative_to(REPO_ROOT)}"
+    except ValueError:   # $HIP_LITE_WEIGHTS outside the repository
+        return f"copy the repository's hip_lite/weights/{path.relative_to(weights_dir())} over it"
+
+
 def weights_info(name: str, retrain_command: str | None = None) -> dict:
     """The metadata record of released weights `name`."""
     meta_path = weights_dir() / f"{name}.json"
     if not meta_path.exists():
         hint = f"; train and release them with: {retrain_command}" if retrain_command else ""
         raise WeightsError(f"no released weights named {name!r} in {weights_dir()}{hint}")
-    return json.loads(meta_path.read_text())
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise CorruptWeightsError(f"{meta_path} is not valid JSON ({exc}); {_restore_hint(meta_path)}") from None
+    if not isinstance(meta, dict) or not {"sha256", "config"} <= set(meta):
+        raise CorruptWeightsError(f"{meta_path} lacks its sha256 or config; {_restore_hint(meta_path)}")
+    return meta
 
 
 def load_weights(name: str, config: Any | None, retrain_command: str | None = None) -> dict:
@@ -79,21 +97,33 @@ def load_weights(name: str, config: Any | None, retrain_command: str | None = No
 
     meta = weights_info(name, retrain_command)
     retrain = meta.get("retrain_command", "the training command of this model")
-    path = weights_dir() / f"{name}.pt"
-    if not path.exists():
-        raise WeightsError(f"released weights {name!r} have metadata but no {path.name}; retrain with: {retrain}")
-    payload = path.read_bytes()
-    if hashlib.sha256(payload).hexdigest() != meta["sha256"]:
-        raise WeightsError(f"released weights {name!r} are corrupt (sha256 mismatch); "
-                           f"restore them from git or retrain with: {retrain}")
+    # the config first: weights of another config are of no use, intact or not (and need no reading)
     expected = meta["config"] if config is None else _config_dict(config)
     if meta["config"] != expected:
         changed = sorted(k for k in set(expected) | set(meta["config"])
                          if expected.get(k) != meta["config"].get(k))
         raise WeightsError(f"released weights {name!r} were trained with another config "
                            f"(differs in: {', '.join(changed)}); retrain with: {retrain}")
+    path = weights_dir() / f"{name}.pt"
+    if not path.exists():
+        raise CorruptWeightsError(f"released weights {name!r} have metadata but no {path}; {_restore_hint(path)}, "
+                                  f"or retrain from scratch: {retrain} --retrain")
+    payload = path.read_bytes()
+    if hashlib.sha256(payload).hexdigest() != meta["sha256"]:
+        raise CorruptWeightsError(f"released weights {name!r} are corrupt (sha256 mismatch in {path}); "
+                                  f"{_restore_hint(path)}, or retrain from scratch: {retrain} --retrain")
     tensors = torch.load(io.BytesIO(payload), map_location="cpu", weights_only=True)
     return {k: (v.float() if v.is_floating_point() else v) for k, v in tensors.items()}
+
+
+def load_if_released(name: str, config: Any) -> dict | None:
+    """`load_weights(name, config)`, or None when there are none of this config; corrupt ones raise."""
+    try:
+        return load_weights(name, config)
+    except CorruptWeightsError:
+        raise   # a damaged release must be named, not silently replaced by hours of training
+    except WeightsError:
+        return None
 
 
 def fingerprint(module: torch.nn.Module) -> str:

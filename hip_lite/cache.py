@@ -5,11 +5,13 @@ corrupt or half-written file is detected on load and rebuilt instead of silently
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
 import pickle
 import tempfile
+import time
 import warnings
 from dataclasses import asdict, is_dataclass
 from pathlib import Path
@@ -18,6 +20,9 @@ from typing import Any, Callable
 from hip_lite import PACKAGE_DIR, REPO_ROOT
 
 CACHE_ENV_VAR = "HIP_LITE_CACHE"
+# A write in progress renames its temp file seconds after its last byte; one this old was killed mid-write.
+STALE_TMP_S = 3600.0
+_swept: set[Path] = set()
 
 
 def default_cache_dir() -> Path:
@@ -82,6 +87,19 @@ class ArtifactCache:
 
     def __init__(self, root: str | Path | None = None):
         self.root = Path(root) if root is not None else default_cache_dir()
+        if self.root not in _swept:   # once per process: caches are opened often
+            _swept.add(self.root)
+            self.remove_stale_temp_files()
+
+    def remove_stale_temp_files(self, older_than_s: float = STALE_TMP_S) -> list[Path]:
+        """Delete the temp files of killed writes; younger ones may be another run's write in progress."""
+        removed = []
+        for tmp in self.root.glob("*/*.tmp"):
+            with contextlib.suppress(FileNotFoundError):   # a concurrent sweep or rename got there first
+                if time.time() - tmp.stat().st_mtime > older_than_s:
+                    tmp.unlink()
+                    removed.append(tmp)
+        return removed
 
     def path(self, name: str, config: Any, code_version: str) -> Path:
         """Where the artifact for (name, config, code_version) lives."""
@@ -94,16 +112,30 @@ class ArtifactCache:
         if not path.exists() or not meta_path.exists():
             return None
         try:
-            meta = json.loads(meta_path.read_text())
-            if meta["sha256"] != _sha256(path):
+            expected = json.loads(meta_path.read_text())["sha256"]
+        except Exception as exc:  # any failure means: rebuild
+            return self._discard(path, meta_path, exc)
+        try:
+            if expected != _sha256(path):
                 raise ValueError("checksum mismatch")
             with open(path, "rb") as handle:
                 return pickle.load(handle)
-        except Exception as exc:  # any failure means: rebuild
-            warnings.warn(f"cache entry {path} is unreadable ({exc}); rebuilding it", stacklevel=2)
-            path.unlink(missing_ok=True)
-            meta_path.unlink(missing_ok=True)
-            return None
+        except Exception as exc:
+            return self._discard(path, path, exc)
+
+    def _discard(self, path: Path, unreadable: Path, exc: Exception) -> None:
+        """Warn, naming the file that failed (payload or sidecar), and remove the entry."""
+        warnings.warn(f"cache entry {unreadable} is unreadable ({exc}); rebuilding it", stacklevel=3)
+        self._unlink(path)
+
+    @staticmethod
+    def _unlink(path: Path) -> None:
+        path.unlink(missing_ok=True)
+        path.with_suffix(".json").unlink(missing_ok=True)
+
+    def remove(self, name: str, config: Any, code_version: str) -> None:
+        """Delete the artifact for (name, config, code_version), if any."""
+        self._unlink(self.path(name, config, code_version))
 
     def save(self, name: str, config: Any, code_version: str, obj: Any) -> Path:
         """Store `obj` atomically; the sidecar is written last, so it marks a complete entry."""

@@ -1,8 +1,11 @@
 """Map a function over items in worker processes (each builds its own PyBullet client)."""
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import os
+import signal
+import threading
 from typing import Callable, Iterable, TypeVar
 
 from tqdm.auto import tqdm
@@ -22,8 +25,23 @@ def parallel_map(fn: Callable[[X], Y], items: Iterable[X], workers: int = 1, des
     bar = dict(total=len(items), desc=desc, disable=not progress_enabled() or not desc, leave=False)
     if workers <= 1 or len(items) <= 1:
         return [fn(x) for x in tqdm(items, **bar)]
-    with mp.get_context("spawn").Pool(min(workers, len(items)), initializer=_one_thread_each) as pool:
+    with _sigint_ignored():   # workers inherit it (it survives exec): Ctrl-C stops the parent, which stops them
+        pool = mp.get_context("spawn").Pool(min(workers, len(items)), initializer=_one_thread_each)
+    with pool:
         return list(tqdm(pool.imap(fn, items), **bar))
+
+
+@contextlib.contextmanager
+def _sigint_ignored():
+    """SIGINT ignored while inside (main thread only): one message on Ctrl-C, not a traceback per worker."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_DFL if previous is None else previous)
 
 
 def _one_thread_each() -> None:

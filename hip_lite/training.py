@@ -7,7 +7,11 @@ an uninterrupted one would have.
 """
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import math
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
@@ -20,6 +24,50 @@ from hip_lite.cache import ArtifactCache
 from hip_lite.parallel import progress_enabled
 
 CHECKPOINT_EVERY_S = 120.0
+_USE_RELEASES = contextvars.ContextVar("use_releases", default=True)
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM stopped training after a step; a checkpoint of that step was saved first."""
+
+    def __init__(self, name: str, step: int, steps: int, signum: int):
+        super().__init__(f"{name} stopped at step {step:,} of {steps:,} and saved a checkpoint there; "
+                         f"rerun the same command to continue from it")
+        self.step, self.signum = step, signum
+
+
+@contextlib.contextmanager
+def without_releases():
+    """Within it, training never starts from released weights (`train --retrain`): from scratch,
+    or from this cache's own checkpoint."""
+    token = _USE_RELEASES.set(False)
+    try:
+        yield
+    finally:
+        _USE_RELEASES.reset(token)
+
+
+@contextlib.contextmanager
+def _deferred_signals():
+    """SIGINT / SIGTERM only set a flag, read between steps, so the step in progress completes and is
+    checkpointed (a second signal stops at once). Only the main thread can handle signals."""
+    received: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield received
+        return
+
+    def handler(signum, frame):
+        if received:
+            raise KeyboardInterrupt
+        received.append(signum)
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)
+                if signal.getsignal(s) is not signal.SIG_IGN}   # e.g. SIGINT in a background job stays ignored
+    try:
+        yield received
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, signal.SIG_DFL if h is None else h)
 
 
 @dataclass
@@ -120,13 +168,20 @@ def train_resumable(name: str, config: Any, code_version: str, model: torch.nn.M
     survive a fresh machine, the weights in the repository do). Released weights of a fixed budget are a
     finished run and are returned as they are, without loading any data; an extendable run continues
     from them up to `steps`, with a fresh optimiser.
+
+    SIGINT / SIGTERM let the step in progress finish, checkpoint it and raise `TrainingInterrupted`. A
+    finished run of a fixed budget drops its checkpoint (an extendable one keeps it to continue from).
     """
     cache = cache or ArtifactCache()
     final = cache.load(name, config, code_version)
     if final is not None and (not extendable or final["log"].steps_done >= steps):
+        if not extendable:   # a run finished before finished runs dropped their checkpoint
+            cache.remove(name + ".checkpoint", config, code_version)
         model.load_state_dict(final["model"])
         return TrainResult(model.eval(), final["log"], True)
     ckpt = cache.load(name + ".checkpoint", config, code_version)
+    if not _USE_RELEASES.get():
+        warm_start = None
     warm = warm_start() if final is None and ckpt is None and warm_start is not None else None
     if warm is not None and (not extendable or warm[1].steps_done >= steps):
         model.load_state_dict(warm[0])
@@ -153,30 +208,38 @@ def train_resumable(name: str, config: Any, code_version: str, model: torch.nn.M
     bar = tqdm(range(start_step, steps), initial=start_step, total=steps, desc=name,
                disable=not progress_enabled(), leave=False)
     step = start_step
-    for step in bar:
-        for group in optimizer.param_groups:
-            group["lr"] = lr_at(step, steps, lr, decay=not extendable)
-        loss = loss_fn(model, np.random.default_rng([seed, step]))
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-        optimizer.step()
-        if after_step is not None:
-            after_step(model)
-        log.append(step, loss.item(), offset + time.time() - began)
-        if step % 20 == 0:
-            bar.set_postfix(loss=f"{np.mean(log.losses[-20:]):.4f}")
-        if time.time() - last_save > CHECKPOINT_EVERY_S:
-            save_checkpoint(step + 1)
-            last_save = time.time()
-        if minutes is not None and time.time() - began > 60 * minutes and step + 1 < steps:
-            save_checkpoint(step + 1)
-            model.eval()
-            if extendable:
-                cache.save(name, config, code_version, {"model": model.state_dict(), "log": log})
-            return TrainResult(model, log, False)
+    with _deferred_signals() as received:
+        for step in bar:
+            for group in optimizer.param_groups:
+                group["lr"] = lr_at(step, steps, lr, decay=not extendable)
+            loss = loss_fn(model, np.random.default_rng([seed, step]))
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+            optimizer.step()
+            if after_step is not None:
+                after_step(model)
+            log.append(step, loss.item(), offset + time.time() - began)
+            if step % 20 == 0:
+                bar.set_postfix(loss=f"{np.mean(log.losses[-20:]):.4f}")
+            if time.time() - last_save > CHECKPOINT_EVERY_S:
+                save_checkpoint(step + 1)
+                last_save = time.time()
+            if received:   # Ctrl-C or SIGTERM: keep this step's work, as the periodic checkpoint does
+                save_checkpoint(step + 1)
+                bar.close()   # clears the bar's line before the caller prints the message
+                model.eval()
+                raise TrainingInterrupted(name, step + 1, steps, received[0])
+            if minutes is not None and time.time() - began > 60 * minutes and step + 1 < steps:
+                save_checkpoint(step + 1)
+                model.eval()
+                if extendable:
+                    cache.save(name, config, code_version, {"model": model.state_dict(), "log": log})
+                return TrainResult(model, log, False)
     model.eval()
     if extendable:
         save_checkpoint(steps)   # what a longer run continues from
     cache.save(name, config, code_version, {"model": model.state_dict(), "log": log})
+    if not extendable:   # nothing continues from it now: it held the model again, and Adam's two moments
+        cache.remove(name + ".checkpoint", config, code_version)
     return TrainResult(model, log, True)

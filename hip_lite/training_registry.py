@@ -1,8 +1,10 @@
 """What `python -m hip_lite train MODEL` can train, by name."""
 from __future__ import annotations
 
+import contextlib
+
 from hip_lite.scales import get_scale
-from hip_lite.training import TrainResult
+from hip_lite.training import TrainResult, without_releases
 
 
 def _inverse_dynamics(encoder: str):
@@ -105,9 +107,10 @@ TRAINABLE = {
 
 
 def train_model(name: str, env: str, scale: str, minutes: float | None = None, workers: int = 1,
-                release: bool = False) -> TrainResult:
-    """Train model `name`; raises ValueError listing the trainable models."""
+                release: bool = False, retrain: bool = False) -> TrainResult:
+    """Train model `name` (not from its released weights if `retrain`); raises ValueError listing the trainable models."""
     if name not in TRAINABLE:
         raise ValueError(f"unknown model {name!r}; trainable models: {', '.join(TRAINABLE)}")
     get_scale(scale)
-    return TRAINABLE[name](env, scale, minutes, workers, release)
+    with without_releases() if retrain else contextlib.nullcontext():
+        return TRAINABLE[name](env, scale, minutes, workers, release)

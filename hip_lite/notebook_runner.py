@@ -3,10 +3,15 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import time
 from pathlib import Path
 
+import nbformat
+from jupyter_client.manager import AsyncKernelManager
+
 from hip_lite import PACKAGE_DIR, REPO_ROOT
+from hip_lite.cache import atomic_write_bytes
 from hip_lite.envs import DOMAINS, get_domain
 from hip_lite.figures import runs_dir
 from hip_lite.scales import get_scale
@@ -55,15 +60,18 @@ def reproduce(scale: str = "ci", only: list[str] | None = None, out: str | Path 
     get_scale(scale)
     for env in envs or ():
         get_domain(env)
+    notebooks = list_notebooks(only)   # before making `out`: a bad --only leaves nothing behind
     out = Path(out) if out else runs_dir(scale) / "notebooks"
     out.mkdir(parents=True, exist_ok=True)
     stamp_path = out / ".stamps.json"
     stamps = json.loads(stamp_path.read_text()) if stamp_path.exists() else {}
     report = []
-    for notebook in list_notebooks(only):
+    for notebook in notebooks:
         for name, parameters in notebook_runs(notebook, scale, envs):
-            report.append(_run_once(papermill, notebook, out / name, parameters, stamps, force))
-            stamp_path.write_text(json.dumps(stamps, indent=1))
+            try:
+                report.append(_run_once(papermill, notebook, out / name, parameters, stamps, force))
+            finally:   # also after a failure, which drops that notebook's stamp
+                atomic_write_bytes(stamp_path, json.dumps(stamps, indent=1).encode())
     return report
 
 
@@ -76,9 +84,42 @@ def _run_once(papermill, notebook: Path, target: Path, parameters: dict, stamps:
         return {"notebook": label, "status": "skipped"}
     print(f"{label}: running with {parameters} ...", flush=True)
     start = time.time()
-    papermill.execute_notebook(str(notebook), str(target), parameters=parameters,
-                               cwd=str(NOTEBOOK_DIR), kernel_name="python3", progress_bar=False)
+    try:
+        _execute_into(papermill, notebook, target, parameters)
+    except Exception:
+        stamps.pop(target.name, None)   # a failed run's notebook is at `target`, not up to date
+        raise
     seconds = time.time() - start
     print(f"{label}: done in {seconds:.0f} s -> {target}")
     stamps[target.name] = fingerprint
     return {"notebook": label, "status": "ran", "seconds": round(seconds, 1)}
+
+
+def _execute_into(papermill, notebook: Path, target: Path, parameters: dict) -> None:
+    """Execute `notebook` into `target`, which only an interrupt leaves untouched: papermill writes
+    as it goes, so it writes a hidden partial copy that replaces `target` when the run ends."""
+    partial = target.with_name(f".{target.stem}.partial.ipynb")
+    manager = type("KernelManager", (_KernelLogManager,), {"log_path": target.with_name(f".{target.stem}.kernel.log")})
+    try:
+        papermill.execute_notebook(str(notebook), str(partial), parameters=parameters, cwd=str(NOTEBOOK_DIR),
+                                   kernel_name="python3", progress_bar=False, kernel_manager_class=manager)
+    except KeyboardInterrupt:
+        partial.unlink(missing_ok=True)   # the previous complete copy, if any, stays, with its stamp
+        raise
+    finally:
+        if partial.exists():   # finished, or failed in a cell (its notebook shows where)
+            run = nbformat.read(partial, as_version=4)
+            run.metadata.papermill.output_path = str(target)
+            nbformat.write(run, partial)
+            os.replace(partial, target)
+
+
+class _KernelLogManager(AsyncKernelManager):
+    """A kernel whose own log (its stderr) goes to `log_path`, not to our terminal: it holds a TCP
+    warning on every run, and a traceback when Ctrl-C stops the kernel in mid-cell."""
+
+    log_path: Path
+
+    async def start_kernel(self, **kw):
+        with open(self.log_path, "wb") as handle:   # the kernel process keeps its own descriptor
+            return await super().start_kernel(stderr=handle, **kw)

@@ -1,16 +1,28 @@
 """The command line: `python -m hip_lite reproduce | evaluate | train | demo`.
 
 Bad input (unknown env, planner, split, scale or goal text) exits with status 2 and one line on
-stderr, without a traceback. Set HIP_LITE_DEBUG=1 to see the traceback instead.
+stderr, without a traceback; Ctrl-C (or SIGTERM) exits with 128 + the signal's number and one line
+(`train` checkpoints first). Set HIP_LITE_DEBUG=1 to see the traceback instead.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
+import signal
 import sys
+from pathlib import Path
 
-from hip_lite.weights import WeightsError
+from hip_lite.weights import WeightsError, weights_dir
+
+# What an interrupt left behind, by command (`train` interrupted in its training loop says more).
+_INTERRUPTED = {
+    "train": "nothing was lost (finished datasets stay cached); rerun the same command to continue",
+    "evaluate": "nothing was written; rerun the command to evaluate",
+    "reproduce": "the notebook in progress was discarded, finished ones are kept; rerun the same command to continue",
+    "demo": "no GIF was written",
+}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -47,6 +59,8 @@ def _build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--minutes", type=float, help="stop (with a checkpoint) after this long; rerun to continue")
     tr.add_argument("--workers", type=int, default=2, help="processes for dataset generation")
     tr.add_argument("--release", action="store_true", help="when done at full scale, write hip_lite/weights/")
+    tr.add_argument("--retrain", action="store_true",
+                    help="do not start from the released weights (e.g. corrupt ones): train from scratch")
 
     demo = sub.add_parser("demo", help="plan and execute one task, write an animation")
     demo.add_argument("--env", required=True)
@@ -83,13 +97,20 @@ def _require(condition: bool, message: str) -> None:
 
 def _train(args) -> None:
     from hip_lite.envs import get_domain
+    from hip_lite.scales import get_scale
     from hip_lite.training_registry import train_model
 
+    _require(args.minutes is None or (math.isfinite(args.minutes) and args.minutes > 0),
+             f"--minutes must be a positive number of minutes, not {args.minutes}")
+    _require(args.workers >= 1, "--workers must be at least 1")
+    _require(not args.release or get_scale(args.scale).name == "full",
+             "--release writes full-scale weights only; drop it, or train with --scale full")
     get_domain(args.env)
-    result = train_model(args.model, args.env, args.scale, args.minutes, args.workers, args.release)
+    result = train_model(args.model, args.env, args.scale, args.minutes, args.workers, args.release, args.retrain)
     state = "done" if result.done else "stopped early (rerun the same command to continue)"
     if result.from_release:
-        state = "the released weights match this model, nothing to train (delete them from hip_lite/weights/ to retrain)"
+        state = (f"the released weights in {weights_dir()} match this model, nothing to train "
+                 f"(--retrain trains it from scratch)")
     print(f"{args.model} on {args.env} at scale {args.scale}: step {result.log.steps_done}, "
           f"last loss {result.log.smoothed()[-1]:.4f}, {state}")
 
@@ -103,10 +124,14 @@ def _demo(args) -> None:
     from hip_lite.figures import RUNS_ENV_VAR
 
     _require(args.seed >= 0, "--seed must be non-negative")
+    _require(args.goal is None or args.goal.strip() != "",
+             "--goal is empty; give a goal text, or leave --goal out for a random unseen task")
+    out = args.out or os.path.join(os.environ.get(RUNS_ENV_VAR, "runs"), "demo.gif")
+    _check_gif_path(out)
     domain = get_domain(args.env)
     planner = make_planner(args.planner, args.env)
-    task = domain.task_from_goal(args.goal, args.seed) if args.goal else domain.sample_tasks("unseen", 1, args.seed)[0]
-    out = args.out or os.path.join(os.environ.get(RUNS_ENV_VAR, "runs"), "demo.gif")
+    task = domain.task_from_goal(args.goal, args.seed) if args.goal is not None else \
+        domain.sample_tasks("unseen", 1, args.seed)[0]
     with domain.make_env() as env:
         result = run_episode(domain, env, planner, task, record=True)
     path = write_gif(episode_animation(result.clips, result.goal), out)
@@ -114,8 +139,33 @@ def _demo(args) -> None:
           f"success: {result.success:.2f}\nwrote {path}")
 
 
+def _check_gif_path(out: str) -> None:
+    """Refuse an output path that write_gif would fail on, before the episode runs."""
+    path = Path(out)
+    if path.is_dir() or out.endswith(("/", os.sep)):
+        raise ValueError(f"--out {out} is a folder; give a file name, e.g. --out {path / 'demo.gif'}")
+    if path.suffix.lower() != ".gif":
+        raise ValueError(f"--out {out} does not end in .gif (the demo writes a GIF), e.g. --out {path.with_suffix('.gif')}")
+    folder = next(p for p in path.absolute().parents if p.exists())   # the nearest that exists
+    if not folder.is_dir():
+        raise ValueError(f"--out {out} lies under {folder}, which is a file, not a folder")
+    if not os.access(folder, os.W_OK):
+        raise ValueError(f"--out {out}: no permission to write in {folder}")
+
+
+class _Terminated(KeyboardInterrupt):
+    signum = signal.SIGTERM
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminated   # unwinds like Ctrl-C: temp files are removed, pools stopped, one line printed
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the command line; returns the exit status."""
+    args = None
+    if argv is None and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:   # the real command line
+        signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         args = _build_parser().parse_args(argv)
         if args.command == "reproduce":
@@ -133,4 +183,10 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt as exc:
+        if os.environ.get("HIP_LITE_DEBUG"):
+            raise
+        print(f"interrupted: {str(exc) or _INTERRUPTED.get(getattr(args, 'command', None), 'nothing was run')}",
+              file=sys.stderr)
+        return 128 + getattr(exc, "signum", signal.SIGINT)
     return 0

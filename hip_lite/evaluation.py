@@ -10,6 +10,9 @@ from hip_lite.planners import make_planner
 from hip_lite.scales import get_scale
 from hip_lite.timing import Timer
 
+# Tasks are drawn before any runs, and at a few seconds each 10,000 already take a day: more is a typo.
+MAX_TASKS = 10_000
+
 
 def _evaluate_chunk(job) -> list[dict]:
     env_name, planner_name, scale, indexed_tasks = job
@@ -28,6 +31,9 @@ def evaluate(env: str, planner: str, split: str, tasks: int, seed: int = 0, scal
     """Evaluate `planner` on `tasks` tasks of `split`; returns the JSON-ready report."""
     domain = get_domain(env)
     check_split(split)
+    if tasks > MAX_TASKS:
+        raise ValueError(f"{tasks:,} tasks is more than one evaluation runs (at most {MAX_TASKS:,}); "
+                         f"for more, evaluate several seeds (--seed)")
     make_planner(planner, env)  # fail fast on an unknown planner or missing weights
     get_scale(scale)
     indexed = list(enumerate(domain.sample_tasks(split, tasks, seed)))

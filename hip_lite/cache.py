@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from hip_lite import PACKAGE_DIR, REPO_ROOT
+from hip_lite.scene import tagged_config
 
 CACHE_ENV_VAR = "HIP_LITE_CACHE"
 
@@ -41,7 +42,8 @@ def source_hash(*relative_paths: str) -> str:
 
 
 def _jsonable(config: Any) -> Any:
-    return asdict(config) if is_dataclass(config) else config
+    """The config as stored and hashed; a calibrated-scene artifact's carries its scene (hip_lite.scene)."""
+    return tagged_config(asdict(config) if is_dataclass(config) else config)
 
 
 def artifact_key(name: str, config: Any, code_version: str) -> str:

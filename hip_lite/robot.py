@@ -27,6 +27,7 @@ N_JOINTS = 6
 STATE_DIM = N_JOINTS + 1
 SUCTION_OFFSET = 0.06      # suction-cup tip below the flange (m)
 SUCTION_RANGE = 0.012      # "close" attaches the object whose surface is this near the tip (m)
+UNDER_CUP = 0.006          # a compliant cup engages a surface this near (m, sideways) the point under its face
 DOWN = p.getQuaternionFromEuler((math.pi, 0.0, 0.0))   # tool z-axis pointing at the table
 _LINK_COLORS = ("0.92 0.92 0.94 1", "0.55 0.57 0.62 1")  # joint housings, links
 # The wrist housing lights up while the vacuum is on, like a suction gripper's status light. Without
@@ -126,8 +127,12 @@ def primitive_urdf_path() -> Path:
 class XArm6:
     """The robot inside one PyBullet client: joint state, IK, suction."""
 
-    def __init__(self, client: int, base_position=(0.0, 0.0, 0.0), meshes: bool = False):
+    def __init__(self, client: int, base_position=(0.0, 0.0, 0.0), meshes: bool = False,
+                 suction_stroke: float = 0.0):
+        """`suction_stroke` > 0: the cup rides on a compliant plunger (a bellows cup or a spring-loaded level
+        compensator) and also engages a surface up to that far below its face."""
         self.client = client
+        self.suction_stroke = suction_stroke
         if meshes:  # the original meshes, kept only to measure rendering speed against
             p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=client)
             urdf = str(Path(pybullet_data.getDataPath()) / "xarm" / "xarm6_robot.urdf")
@@ -251,9 +256,9 @@ class XArm6:
     def _attach(self, candidates: list[int]) -> None:
         best = None
         for body in candidates:
-            for point in p.getClosestPoints(self.body, body, SUCTION_RANGE, linkIndexA=self.tip,
-                                            physicsClientId=self.client):
-                if best is None or point[8] < best[8]:
+            for point in p.getClosestPoints(self.body, body, max(SUCTION_RANGE, self.suction_stroke),
+                                            linkIndexA=self.tip, physicsClientId=self.client):
+                if self._in_reach(point) and (best is None or point[8] < best[8]):
                     best = point
         if best is None:
             return  # suction on, nothing in reach: like a real cup sucking air
@@ -265,6 +270,14 @@ class XArm6:
             obj_pos, obj_orn = p.getLinkState(body, link, physicsClientId=self.client)[4:6]
         inv_pos, inv_orn = p.invertTransform(tip_pos, tip_orn)
         self._constrain(body, link, *p.multiplyTransforms(inv_pos, inv_orn, obj_pos, obj_orn))
+
+    def _in_reach(self, point) -> bool:
+        """Touching the cup, or (compliant cup) a surface right under its face within the plunger's stroke."""
+        if point[8] <= SUCTION_RANGE:
+            return True
+        on_cup, on_object = np.array(point[5]), np.array(point[6])
+        return bool(point[8] <= self.suction_stroke and on_object[2] < on_cup[2]
+                    and np.linalg.norm(on_object[:2] - on_cup[:2]) <= UNDER_CUP)
 
     def _constrain(self, body: int, link: int, rel_pos, rel_orn) -> None:
         constraint = p.createConstraint(self.body, self.tip, body, link, p.JOINT_FIXED, (0, 0, 0),

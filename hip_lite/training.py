@@ -18,8 +18,10 @@ from tqdm.auto import tqdm
 
 from hip_lite.cache import ArtifactCache
 from hip_lite.parallel import progress_enabled
+from hip_lite.scene import legacy_scene, scene_tag
 
 CHECKPOINT_EVERY_S = 120.0
+READS_OTHER_MODELS = ("autoencoder", "frame_encoder")   # identity keys naming the model whose outputs a model reads
 
 
 @dataclass
@@ -78,10 +80,24 @@ def released_run(weights: str, identity: Any) -> Callable[[], tuple[dict, TrainL
         try:
             state = load_weights(weights, identity)
         except WeightsError:
-            return None
+            return legacy_start(weights, identity)
         curve = weights_info(weights).get("training_curve")   # the LM was released before curves were kept
         return state, TrainLog.from_curve(curve) if curve else TrainLog()
     return warm
+
+
+def legacy_start(weights: str, identity: Any) -> tuple[dict, TrainLog] | None:
+    """A calibrated-scene model's first start (hip_lite.scene): the legacy scene's release of the same
+    model, as initial weights with an empty log (it then trains its whole budget); None elsewhere."""
+    from hip_lite.weights import WeightsError, load_weights
+
+    if scene_tag(identity) is None or any(k in identity for k in READS_OTHER_MODELS):
+        return None   # a model that reads another's outputs would start from weights fitted to the legacy one's
+    with legacy_scene():
+        try:
+            return load_weights(weights, None), TrainLog()
+        except WeightsError:
+            return None
 
 
 def lr_at(step: int, steps: int, lr: float, warmup: int = 100, decay: bool = True) -> float:

@@ -33,6 +33,7 @@ from torch.nn import functional as F
 from hip_lite.cache import ArtifactCache
 from hip_lite.datasets import load_dataset
 from hip_lite.scales import FRAMES_PER_SUBGOAL, get_scale
+from hip_lite.scene import calibrated
 from hip_lite.training import TrainResult, released_run, train_resumable
 from hip_lite.weights import fingerprint, load_weights, save_weights
 
@@ -55,6 +56,8 @@ class AutoencoderConfig:
 
 def autoencoder_config(env: str, scale: str) -> AutoencoderConfig:
     full = AutoencoderConfig(env=env, foreground="motion" if env == "kitchen-tasks" else "table-colour")
+    if calibrated(env):   # starts from the legacy scene's release (training.legacy_start): half the budget
+        full = replace(full, steps=2500)
     if get_scale(scale).name == "full":
         return full
     return replace(full, train_tasks=get_scale(scale).train_tasks, steps=60, width=16)

@@ -30,6 +30,7 @@ from hip_lite.cache import ArtifactCache
 from hip_lite.grounding import GroundingHead, dataset_cells, grounding_loss, pretrain
 from hip_lite.language import LanguageModel
 from hip_lite.scales import get_scale
+from hip_lite.scene import legacy_scene, scene_tag
 from hip_lite.training import TrainLog, TrainResult, train_resumable
 from hip_lite.video_autoencoder import TriplaneAutoencoder, encode_video_dataset
 from hip_lite.weights import WeightsError, fingerprint, load_weights, save_weights, weights_info
@@ -337,13 +338,29 @@ def train_diffusion(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: 
         try:
             state = load_weights(weights_name(cfg.env), identity)
         except WeightsError:
-            return _grown_from_ungrounded(cfg, autoencoder, lm, model, cache, training_data)
+            return _grown_from_ungrounded(cfg, autoencoder, lm, model, cache, training_data) or \
+                _from_legacy_scene(cfg)
         # only the EMA ships: the raw network restarts from it, which costs little this late in training
         cache.save("video_diffusion.snapshot", {**identity, "step": int(state["ema_updates"])}, CODE_VERSION, state)
         return {**state, **_net_from_ema(state)}, TrainLog.from_curve(weights_info(weights_name(cfg.env))["training_curve"])
 
     return train_resumable("video_diffusion", identity, CODE_VERSION, model, make_loss, cfg.steps, cfg.lr, 0.0,
                            cfg.seed, minutes, cache, after_step=after_step, extendable=True, warm_start=from_release)
+
+
+def _from_legacy_scene(cfg: DiffusionConfig) -> tuple[dict, TrainLog] | None:
+    """A calibrated-scene model's first start (hip_lite.scene): the legacy scene's released model of the
+    same config, with an empty log. Its latents came from another autoencoder, but arm, objects and text
+    look alike in both scenes; the data's standardisation is reset from the new latents (`make_loss`)."""
+    if scene_tag({"env": cfg.env}) is None:
+        return None
+    with legacy_scene():
+        try:
+            state = load_weights(weights_name(cfg.env), None)
+        except WeightsError:
+            return None
+    state["ema_updates"] = torch.zeros((), dtype=torch.long)   # steps count from this start
+    return {**state, **_net_from_ema(state)}, TrainLog()
 
 
 def _ungrounded_state(cfg: DiffusionConfig, autoencoder, lm, cache: ArtifactCache) -> tuple[dict, TrainLog] | None:

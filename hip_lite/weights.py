@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 from hip_lite import PACKAGE_DIR
 from hip_lite.cache import atomic_write_bytes
 from hip_lite.provenance import provenance
+from hip_lite.scene import tagged_config, tagged_weights_name
 
 if TYPE_CHECKING:  # torch is imported lazily: `import hip_lite` stays light
     import torch
@@ -35,7 +36,7 @@ def weights_dir() -> Path:
 
 
 def _config_dict(config: Any) -> dict:
-    data = asdict(config) if is_dataclass(config) else dict(config)
+    data = tagged_config(asdict(config) if is_dataclass(config) else dict(config))
     return json.loads(json.dumps(data, default=str))  # tuples -> lists, as stored
 
 
@@ -53,6 +54,7 @@ def save_weights(name: str, state_dict: dict, config: Any, retrain_command: str,
         return v.half() if half and v.is_floating_point() and key not in full_precision else v
 
     tensors = {k: stored(k, v) for k, v in state_dict.items()}
+    name = tagged_weights_name(name)
     buffer = io.BytesIO()
     torch.save(tensors, buffer)
     payload = buffer.getvalue()
@@ -66,6 +68,7 @@ def save_weights(name: str, state_dict: dict, config: Any, retrain_command: str,
 
 def weights_info(name: str, retrain_command: str | None = None) -> dict:
     """The metadata record of released weights `name`."""
+    name = tagged_weights_name(name)
     meta_path = weights_dir() / f"{name}.json"
     if not meta_path.exists():
         hint = f"; train and release them with: {retrain_command}" if retrain_command else ""
@@ -79,6 +82,7 @@ def load_weights(name: str, config: Any | None, retrain_command: str | None = No
 
     meta = weights_info(name, retrain_command)
     retrain = meta.get("retrain_command", "the training command of this model")
+    name = tagged_weights_name(name)
     path = weights_dir() / f"{name}.pt"
     if not path.exists():
         raise WeightsError(f"released weights {name!r} have metadata but no {path.name}; retrain with: {retrain}")

@@ -97,6 +97,8 @@ def check_split(split: str) -> None:
 class TabletopEnv(abc.ABC):
     """One PyBullet world (`p.DIRECT`): table, xArm6 with suction, a fixed camera, a task's objects."""
 
+    suction_stroke = 0.0   # a rigid cup; domains of the calibrated scene mount a compliant one (hip_lite.scene)
+
     def __init__(self, domain: Domain, camera: Camera = Camera(), meshes: bool = False):
         self.domain = domain
         self.camera = camera
@@ -124,7 +126,7 @@ class TabletopEnv(abc.ABC):
         p.setGravity(0, 0, -9.81, physicsClientId=c)
         p.setTimeStep(1.0 / PHYSICS_HZ, physicsClientId=c)
         self.table = self.add_box((1.2, 1.4, 0.02), (0.3, 0.0, -0.01), TABLE_COLOR, mass=0.0)
-        self.robot = XArm6(c, meshes=self.meshes)
+        self.robot = XArm6(c, meshes=self.meshes, suction_stroke=self.suction_stroke)
         self.robot.set_joint_angles(self.home_joints())
         self.task = task
         self.build_scene(task)

@@ -35,11 +35,14 @@ UNSEEN_MODULUS = 4           # a combination is unseen iff its hash is 0 mod thi
 BROWN = (0.45, 0.28, 0.12, 1.0)
 BLUE = (0.15, 0.35, 0.90, 1.0)
 DIRTY = (0.98, 0.90, 0.10, 1.0)
-BROWN_INNER, BLUE_INNER = 0.16, 0.08           # inner side of the square boxes (m)
-BOX_FLOOR, BOX_WALL_H, BOX_WALL_T = 0.006, 0.03, 0.008
-SLOT = 0.04                  # the brown box's four slots sit at (+-SLOT, +-SLOT) from its centre
-HOVER_Z = 0.16               # carry height: a 6 cm object under the cup clears walls and boxed objects
-WORKSPACE = ((0.25, 0.58), (-0.27, 0.27))
+# Sizes (m): the calibrated scene (hip_lite.scene) makes the objects and boxes 1.25 times larger
+# (cat.SCALE) and mounts a compliant suction cup; the workspace and the camera stay.
+BROWN_INNER, BLUE_INNER = 0.16 * cat.SCALE, 0.08 * cat.SCALE   # inner side of the square boxes
+BOX_FLOOR, BOX_WALL_H, BOX_WALL_T = 0.006, 0.03 * cat.SCALE, 0.008
+SLOT = 0.04 * cat.SCALE      # the brown box's four slots sit at (+-SLOT, +-SLOT) from its centre
+HOVER_Z = 0.16 + 2 * (cat.MAX_EXTENT - 0.05)   # carry height: an object under the cup clears walls and boxed objects
+SUCTION_STROKE = 0.025 if cat.SCALE != 1.0 else 0.0
+WORKSPACE = ((0.23, 0.60), (-0.28, 0.28)) if cat.SCALE != 1.0 else ((0.25, 0.58), (-0.27, 0.27))  # larger objects need room
 CLEARANCE = 0.015            # free space between any two things on the table at the start
 REST_Z, REST_SPEED = 0.008, 0.05   # "resting in a box": bottom this near its floor, slower than this (m/s)
 
@@ -147,6 +150,7 @@ class ObjectArrange(Domain):
 
 class ObjectArrangeEnv(TabletopEnv):
     domain: ObjectArrange
+    suction_stroke = SUCTION_STROKE
 
     # --- scene ---------------------------------------------------------------------------------
     def build_scene(self, task: ObjectArrangeTask) -> None:

@@ -13,15 +13,17 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import pybullet_data
 from hip_lite.bullet import p
+from hip_lite.scene import calibrated
 
 DATA = Path(pybullet_data.getDataPath())
-MAX_EXTENT = 0.05          # no side of an object's bounding box is longer (m)
+SCALE = 1.25 if calibrated("object-arrange") else 1.0   # the calibrated scene's objects are larger
+MAX_EXTENT = 0.05 * SCALE  # no side of an object's bounding box is longer (m)
 HALF_PI = math.pi / 2
 Y_UP = (HALF_PI, 0.0, 0.0)  # many pybullet_data meshes are modelled with y up
 
@@ -149,6 +151,15 @@ CATALOGUE: tuple[ObjectKind, ...] = (
                                                                                       (HALF_PI, 0, 0)),
            _ball(0.007, "silver", (0, 0, 0.034)), _box((0.03, 0.012, 0.004), "black", (0, 0, 0))),
 )
+
+
+def _scaled(kind: ObjectKind, scale: float) -> ObjectKind:
+    """The object `scale` times larger (the calibrated scene's objects, hip_lite.scene)."""
+    parts = tuple(replace(q, size=tuple(scale * v for v in q.size), at=tuple(scale * v for v in q.at)) for q in kind.parts)
+    return replace(kind, parts=parts)
+
+
+CATALOGUE = tuple(_scaled(kind, SCALE) for kind in CATALOGUE) if SCALE != 1.0 else CATALOGUE
 NAMES = tuple(kind.name for kind in CATALOGUE)
 KINDS = {kind.name: kind for kind in CATALOGUE}
 

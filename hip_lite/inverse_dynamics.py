@@ -17,6 +17,7 @@ from hip_lite.datasets import OracleDataset, load_dataset
 from hip_lite.encoders import EncoderConfig, load_init, make_encoder
 from hip_lite.robot import N_JOINTS, STATE_DIM, actions_from_states
 from hip_lite.scales import get_scale
+from hip_lite.scene import calibrated
 from hip_lite.training import TrainResult, released_run, train_resumable
 from hip_lite.weights import load_weights, save_weights
 
@@ -41,6 +42,8 @@ class InverseDynamicsConfig:
 def inverse_dynamics_config(env: str, encoder: str, scale: str) -> InverseDynamicsConfig:
     """The `ci` or `full` preset: full trains ~10 epochs of 1000 tasks' frames; ci a few minutes' worth."""
     base = InverseDynamicsConfig(env=env, encoder=EncoderConfig(kind=encoder))
+    if calibrated(env):   # starts from the legacy scene's release (training.legacy_start): half the steps
+        base = replace(base, steps=3000)
     if get_scale(scale).name == "full":
         return base
     return replace(base, train_tasks=get_scale(scale).train_tasks, steps=150, batch_size=64)

@@ -1,12 +1,15 @@
-"""Which scene geometry paint-block and object-arrange are built with: "legacy" or "calibrated".
+"""Which scene paint-block and object-arrange are built with: "legacy", "compliant" or "calibrated".
 
 The legacy scene asks more precision of a 48 x 64 video plan than it can carry: a plan one pixel off
-often fails (measured in notebook 00). The calibrated scene makes every object 1.25 times larger (the
-goal tolerances with them, in proportion) and mounts the suction cup on a compliant plunger that
-engages a surface up to 2.5 cm below it, as a bellows cup or a spring-loaded level compensator does.
+often fails (`pixel_tolerance`, notebook 00). Two changes, measured one at a time:
+- "compliant": the suction cup rides on a compliant plunger (a bellows cup or a spring-loaded level
+  compensator) and engages a surface up to 2.5 cm under its face. The oracle's executions, and so every
+  dataset and model, are those of the legacy scene: only what an imprecise plan achieves changes.
+- "calibrated": the compliant cup, and every object 1.25 times larger (the goal tolerances with it, in
+  proportion); the workspace and the camera stay. Every model of the two domains is retrained on it.
 
-Every model of a domain must be retrained on the calibrated scene, which takes hours; until they are
-all released it is opt-in (`HIP_LITE_SCENE=calibrated`) and kept apart from the legacy one: its cache
+Until the calibrated models are all released the default stays legacy and the others are opt-in
+(`HIP_LITE_SCENE=calibrated`). Whatever is trained on the calibrated scene is kept apart: its cache
 keys carry the scene's name, and so do its released weights (`<name>@calibrated`). Kitchen-tasks has
 one scene only.
 """
@@ -17,8 +20,10 @@ from contextlib import contextmanager
 from typing import Any, Iterator
 
 SCENE_ENV_VAR = "HIP_LITE_SCENE"
-SCENES = ("legacy", "calibrated")
+SCENES = ("legacy", "compliant", "calibrated")
 CALIBRATED_DOMAINS = ("paint-block", "object-arrange")
+OBJECT_SCALE = {"legacy": 1.0, "compliant": 1.0, "calibrated": 1.25}
+SUCTION_STROKE = {"legacy": 0.0, "compliant": 0.025, "calibrated": 0.025}   # m
 
 
 def active_scene() -> str:
@@ -29,9 +34,24 @@ def active_scene() -> str:
     return scene
 
 
+def scene_of(env: str) -> str:
+    """The scene domain `env` is built with in this process."""
+    return active_scene() if env in CALIBRATED_DOMAINS else "legacy"
+
+
 def calibrated(env: str) -> bool:
-    """Whether domain `env` is built with the calibrated scene in this process."""
-    return env in CALIBRATED_DOMAINS and active_scene() == "calibrated"
+    """Whether domain `env` is built with the calibrated scene (and needs its own models) in this process."""
+    return scene_of(env) == "calibrated"
+
+
+def object_scale(env: str) -> float:
+    """How much larger than the legacy scene's the domain's objects are."""
+    return OBJECT_SCALE[scene_of(env)]
+
+
+def suction_stroke(env: str) -> float:
+    """How far (m) under its face the suction cup engages a surface (0: only what touches it)."""
+    return SUCTION_STROKE[scene_of(env)]
 
 
 def scene_tag(config: Any) -> str | None:

@@ -27,6 +27,7 @@ from hip_lite.bullet import p
 from hip_lite.envs import object_catalogue as cat
 from hip_lite.envs.base import Domain, TabletopEnv, Waypoint, check_split, words
 from hip_lite.camera import Camera
+from hip_lite import scene
 
 N_TARGETS, N_DISTRACTORS = 4, 3
 MAX_PREPLACED = 2            # clean targets that may start in the brown box
@@ -36,12 +37,11 @@ BROWN = (0.45, 0.28, 0.12, 1.0)
 BLUE = (0.15, 0.35, 0.90, 1.0)
 DIRTY = (0.98, 0.90, 0.10, 1.0)
 # Sizes (m): the calibrated scene (hip_lite.scene) makes the objects and boxes 1.25 times larger
-# (cat.SCALE) and mounts a compliant suction cup; the workspace and the camera stay.
+# (cat.SCALE); the workspace and the camera stay, but for a little more room for the larger objects.
 BROWN_INNER, BLUE_INNER = 0.16 * cat.SCALE, 0.08 * cat.SCALE   # inner side of the square boxes
 BOX_FLOOR, BOX_WALL_H, BOX_WALL_T = 0.006, 0.03 * cat.SCALE, 0.008
 SLOT = 0.04 * cat.SCALE      # the brown box's four slots sit at (+-SLOT, +-SLOT) from its centre
 HOVER_Z = 0.16 + 2 * (cat.MAX_EXTENT - 0.05)   # carry height: an object under the cup clears walls and boxed objects
-SUCTION_STROKE = 0.025 if cat.SCALE != 1.0 else 0.0
 WORKSPACE = ((0.23, 0.60), (-0.28, 0.28)) if cat.SCALE != 1.0 else ((0.25, 0.58), (-0.27, 0.27))  # larger objects need room
 CLEARANCE = 0.015            # free space between any two things on the table at the start
 REST_Z, REST_SPEED = 0.008, 0.05   # "resting in a box": bottom this near its floor, slower than this (m/s)
@@ -150,7 +150,7 @@ class ObjectArrange(Domain):
 
 class ObjectArrangeEnv(TabletopEnv):
     domain: ObjectArrange
-    suction_stroke = SUCTION_STROKE
+    suction_stroke = scene.suction_stroke("object-arrange")
 
     # --- scene ---------------------------------------------------------------------------------
     def build_scene(self, task: ObjectArrangeTask) -> None:

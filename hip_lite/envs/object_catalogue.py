@@ -19,10 +19,10 @@ from pathlib import Path
 import numpy as np
 import pybullet_data
 from hip_lite.bullet import p
-from hip_lite.scene import calibrated
+from hip_lite.scene import object_scale
 
 DATA = Path(pybullet_data.getDataPath())
-SCALE = 1.25 if calibrated("object-arrange") else 1.0   # the calibrated scene's objects are larger
+SCALE = object_scale("object-arrange")   # the calibrated scene's objects are larger (hip_lite.scene)
 MAX_EXTENT = 0.05 * SCALE  # no side of an object's bounding box is longer (m)
 HALF_PI = math.pi / 2
 Y_UP = (HALF_PI, 0.0, 0.0)  # many pybullet_data meshes are modelled with y up

@@ -20,7 +20,7 @@ import numpy as np
 from hip_lite.bullet import p
 
 from hip_lite.envs.base import Domain, TabletopEnv, Waypoint, check_split, words
-from hip_lite.scene import calibrated
+from hip_lite import scene
 
 COLORS = {
     "red": (0.86, 0.12, 0.12), "orange": (0.98, 0.55, 0.05), "yellow": (0.98, 0.90, 0.10),
@@ -33,9 +33,9 @@ BROWN = (0.45, 0.28, 0.12)
 RELATIONS = ("on", "left of", "right of")
 UNSEEN_FRACTION = 0.25
 
-# Sizes (m). The calibrated scene (hip_lite.scene) scales every object, and the tolerances with them, by
-# 1.25 and mounts a compliant suction cup; the workspace and the camera stay.
-SCALE = 1.25 if calibrated("paint-block") else 1.0
+# Sizes (m). The calibrated scene (hip_lite.scene) scales every object, and the tolerances with them; the
+# workspace and the camera stay.
+SCALE = scene.object_scale("paint-block")
 BLOCK = 0.04 * SCALE         # cube edge
 BOWL_RADIUS, BOWL_HEIGHT = 0.04 * SCALE, 0.012
 SLOT = 0.055 * SCALE         # spacing of block columns in the box
@@ -45,7 +45,6 @@ HOVER_Z = 0.21 + (BLOCK - 0.04)   # carry height: clears a three-block stack wit
 WORKSPACE = ((0.25, 0.58), (-0.27, 0.27))
 LEFT = np.array([0.0, -1.0])  # image-left in world xy
 TOL_XY, TOL_Z = 0.022 * SCALE, 0.012 * SCALE
-SUCTION_STROKE = 0.025 if calibrated("paint-block") else 0.0
 
 
 @dataclass(frozen=True)
@@ -160,7 +159,7 @@ def placement_subgoals(colors, relations) -> list[str]:
 
 class PaintBlockEnv(TabletopEnv):
     domain: PaintBlock
-    suction_stroke = SUCTION_STROKE
+    suction_stroke = scene.suction_stroke("paint-block")
 
     # --- scene ---------------------------------------------------------------------------------
     def build_scene(self, task: PaintBlockTask) -> None:

@@ -179,10 +179,26 @@ class XArm6:
         """
         if self._grasp is None or self._grasp[2] != -1:
             return
+        body = self._grasp[1]
         tip_pos, tip_orn = self.tip_pose()
         pos, orn = p.multiplyTransforms(tip_pos, tip_orn, *self._grasp_offset)
-        p.resetBasePositionAndOrientation(self._grasp[1], pos, orn, physicsClientId=self.client)
-        p.resetBaseVelocity(self._grasp[1], (0, 0, 0), (0, 0, 0), physicsClientId=self.client)
+        p.resetBasePositionAndOrientation(body, pos, orn, physicsClientId=self.client)
+        if self.suction_stroke > 0 and (depth := self._pressed_into(body)) > 0:   # the plunger gives way
+            pos = (pos[0], pos[1], pos[2] + min(depth, self.suction_stroke))
+            p.resetBasePositionAndOrientation(body, pos, orn, physicsClientId=self.client)
+        p.resetBaseVelocity(body, (0, 0, 0), (0, 0, 0), physicsClientId=self.client)
+
+    def _pressed_into(self, held: int) -> float:
+        """How deep (m) the held object sits in a surface under it: what a compliant cup's plunger takes up."""
+        depth = 0.0
+        for other in range(p.getNumBodies(physicsClientId=self.client)):
+            body = p.getBodyUniqueId(other, physicsClientId=self.client)
+            if body in (held, self.body):
+                continue
+            for point in p.getClosestPoints(held, body, 0.0, physicsClientId=self.client):
+                if point[8] < 0 and abs(point[7][2]) > 0.7:      # penetrating, across a (near) horizontal face
+                    depth = max(depth, -point[8])
+        return depth
 
     def tip_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """World position and orientation (quaternion) of the suction cup's tip."""
@@ -268,6 +284,10 @@ class XArm6:
             obj_pos, obj_orn = p.getBasePositionAndOrientation(body, physicsClientId=self.client)
         else:
             obj_pos, obj_orn = p.getLinkState(body, link, physicsClientId=self.client)[4:6]
+        if self.suction_stroke > 0 and link == -1 and best[8] < 0:
+            # a cup pressed into the object: held where the extended plunger will carry it (`carry` lifts it
+            # back out of whatever it rests on while the plunger is still pressed in)
+            obj_pos = (obj_pos[0], obj_pos[1], obj_pos[2] + max(best[8], -self.suction_stroke))
         inv_pos, inv_orn = p.invertTransform(tip_pos, tip_orn)
         self._constrain(body, link, *p.multiplyTransforms(inv_pos, inv_orn, obj_pos, obj_orn))
 

@@ -16,6 +16,8 @@ one scene only.
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 from contextlib import contextmanager
 from typing import Any, Iterator
 
@@ -85,3 +87,8 @@ def legacy_scene() -> Iterator[None]:
             del os.environ[SCENE_ENV_VAR]
         else:
             os.environ[SCENE_ENV_VAR] = saved
+
+
+def run_in_scene(scene: str, module: str, argv: list[str]) -> int:
+    """Run `python -m module argv` in a process built with `scene` (the scene is read at import); its exit code."""
+    return subprocess.call([sys.executable, "-m", module, *argv], env={**os.environ, SCENE_ENV_VAR: scene})

@@ -1,0 +1,136 @@
+"""The ladder: what each change to the scene, the data or the models does to HiP, one change at a time.
+
+Every rung adds one change to the rung before and is measured the same way:
+- plan success on notebook 03's 100 unseen subgoals (one plan each, 25 DDIM steps, omega 4 / omega' 1,
+  executed through the inverse dynamics from the state the oracle reaches), with what the failed plans did;
+- the closed loop on unseen tasks: success and progress of `hip` and `hip-oracle-subgoals`, and how
+  often a plan completes its subgoal as a task's first plan, after a completed one and after a failed one;
+- what its models cost to train (CPU-minutes in their released weights' records).
+
+A rung's scene (hip_lite.scene) is fixed when the package is imported, so each rung is measured in its
+own process: `python -m hip_lite.ladder --env ENV --rung NAME` starts one with the rung's scene.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from hip_lite.scene import SCENE_ENV_VAR, active_scene, run_in_scene
+
+LOOP_PLANNERS = ("hip", "hip-oracle-subgoals")
+# the released models a domain's HiP reads, by weights name (the language model is shared by the domains)
+MODELS = ("video_autoencoder-{env}", "video_diffusion-{env}", "trajectory_classifier-{env}", "grounding_refit-{env}",
+          "inverse_dynamics-{env}-resnet", "subgoal_classifier-{env}")
+
+
+@dataclass(frozen=True)
+class Rung:
+    name: str
+    scene: str
+    change: str          # what this rung adds to the one before, in words
+
+
+RUNGS = (
+    Rung("released", "legacy", "the first release: legacy scene, 1,000 training tasks, refit pick / place head"),
+    Rung("compliant cup", "compliant", "the suction cup engages a surface up to 2.5 cm under its face (same models)"),
+    Rung("larger objects", "calibrated", "objects 1.25x larger, tolerances in proportion; every model retrained"),
+)
+
+
+def rung(name: str) -> Rung:
+    """The rung called `name`; raises ValueError listing the rungs."""
+    for r in RUNGS:
+        if r.name == name:
+            return r
+    raise ValueError(f"unknown rung {name!r}; rungs: {', '.join(r.name for r in RUNGS)}")
+
+
+def plan_success(env: str, n_cases: int = 100, seed: int = 0) -> dict:
+    """Notebook 03's measure: plan success and failure outcomes of the released planner on its unseen subgoals."""
+    from hip_lite import visual_planning as vp
+    from hip_lite.inverse_dynamics import load_released
+
+    cases = vp.unseen_subgoal_cases(env, 50, seed=seed)
+    chosen = [cases[i] for i in np.random.default_rng([seed, 1]).permutation(len(cases))[:n_cases]]
+    planner, inverse_dynamics = vp.VideoPlanner.released(env), load_released(env, "resnet")
+    plans, seconds = vp.plan_cases(planner, chosen, seed=seed)
+    outcomes = vp.outcome_fractions(vp.follow_plans(env, chosen, plans, inverse_dynamics))
+    grasp = vp.grasp_errors(env, chosen, plans, inverse_dynamics, seed)
+    return {"plan_success": outcomes["done"], "outcomes": outcomes, "pick_error_cm": grasp["pick_cm"],
+            "place_error_cm": grasp["place_cm"], "seconds_per_plan": seconds, "cases": len(chosen)}
+
+
+def closed_loop(env: str, tasks: int, seeds, workers: int = 1) -> dict:
+    """Success, progress and `completion_after` of each of `LOOP_PLANNERS` on unseen tasks, per seed."""
+    from hip_lite.evaluation import completion_after, evaluate
+
+    out = {}
+    for planner in LOOP_PLANNERS:
+        reports = [evaluate(env, planner, "unseen", tasks, seed=s, scale="full", workers=workers) for s in seeds]
+        out[planner] = {"success": [r["success_rate"] for r in reports], "progress": [r["progress_rate"] for r in reports],
+                        "completion_after": completion_after(reports)}
+    return out
+
+
+def training_minutes(env: str) -> dict:
+    """CPU-minutes of training recorded with each released model the domain's HiP reads (None: not released)."""
+    from hip_lite.weights import WeightsError, weights_info
+
+    minutes = {}
+    for pattern in MODELS:
+        name = pattern.format(env=env)
+        try:
+            seconds = weights_info(name).get("training_seconds")
+        except WeightsError:
+            seconds = None
+        minutes[name] = None if seconds is None else round(seconds / 60, 1)
+    return minutes
+
+
+def measure(env: str, name: str, loop_tasks: int = 50, seeds=(0,), workers: int = 1) -> dict:
+    """Everything a rung reports; must run in a process built with the rung's scene."""
+    r = rung(name)
+    if active_scene() != r.scene:
+        raise RuntimeError(f"rung {name!r} needs {SCENE_ENV_VAR}={r.scene} (this process: {active_scene()}); "
+                           f"run python -m hip_lite.ladder --env {env} --rung {name!r}")
+    began = time.time()
+    row = {**asdict(r), **plan_success(env), "loop": closed_loop(env, loop_tasks, seeds, workers),
+           "loop_tasks": loop_tasks, "seeds": list(seeds), "training_minutes": training_minutes(env)}
+    return {**row, "seconds": round(time.time() - began, 1)}
+
+
+def record(env: str, row: dict) -> None:
+    """Add (or replace) a rung in the committed `figures/ladder_<env>.result.json`."""
+    from hip_lite.figures import load_result, save_result
+
+    rungs = (load_result(f"ladder_{env}", "full") or {}).get("rungs", {})
+    rungs[row["name"]] = row
+    ordered = {r.name: rungs[r.name] for r in RUNGS if r.name in rungs}
+    save_result({"rungs": ordered}, f"ladder_{env}", "full", seeds=row["seeds"], tasks={"unseen": row["loop_tasks"]},
+                env=env, notebook="05_hip")
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m hip_lite.ladder", description="measure one rung of the ladder")
+    parser.add_argument("--env", required=True)
+    parser.add_argument("--rung", required=True)
+    parser.add_argument("--tasks", type=int, default=50, help="unseen tasks per seed in the closed loop")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0])
+    parser.add_argument("--workers", type=int, default=1)
+    argv = sys.argv[1:] if argv is None else argv
+    args = parser.parse_args(argv)
+    scene = rung(args.rung).scene
+    if active_scene() != scene:    # the scene is read at import: measure in a process built with it
+        sys.exit(run_in_scene(scene, "hip_lite.ladder", argv))
+    row = measure(args.env, args.rung, args.tasks, tuple(args.seeds), args.workers)
+    record(args.env, row)
+    print(f"{args.env} / {args.rung}: plan success {row['plan_success']:.2f}, closed loop "
+          + ", ".join(f"{p} {100 * np.mean(v['success']):.1f} %" for p, v in row["loop"].items()))
+
+
+if __name__ == "__main__":
+    main()

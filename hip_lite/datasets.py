@@ -104,12 +104,17 @@ def candidates_for(domain, goal: str, correct: str, rng: np.random.Generator) ->
 def generate_dataset(config: DatasetConfig, workers: int = 1) -> OracleDataset:
     """Run the oracle on `config.n_tasks` tasks of `config.split` and cut the three datasets."""
     domain = get_domain(config.env)
-    start = time.time()
     tasks = list(enumerate(domain.sample_tasks(config.split, config.n_tasks, config.seed, purpose="train")))
+    return _oracle_dataset(config, tasks, np.random.default_rng(config.seed), workers)
+
+
+def _oracle_dataset(config: DatasetConfig, tasks: list, rng: np.random.Generator, workers: int) -> OracleDataset:
+    """The oracle's clips of (index, task) pairs, with D_classify's candidates drawn from `rng`."""
+    domain = get_domain(config.env)
+    start = time.time()
     jobs = [(config, chunk) for chunk in chunks(tasks, max(1, workers) * 4)]
     per_task = [row for rows in parallel_map(_oracle_clips, jobs, workers, desc=f"oracle data {config.env}")
                 for row in rows]
-    rng = np.random.default_rng(config.seed)
     frames, states, subgoals, goals, index, cands, labels = [], [], [], [], [], [], []
     for task_i, goal, clips in sorted(per_task, key=lambda r: r[0]):
         for clip in clips:
@@ -127,8 +132,67 @@ def generate_dataset(config: DatasetConfig, workers: int = 1) -> OracleDataset:
 
 def load_dataset(env: str, n_tasks: int, seed: int = 0, workers: int = 1, split: str = "seen",
                  cache: ArtifactCache | None = None) -> OracleDataset:
-    """The cached oracle dataset for (env, n_tasks, seed, split), generated on first use."""
+    """The cached oracle dataset for (env, n_tasks, seed, split), generated on first use.
+
+    Above `SHARD_TASKS` tasks (the paper's dataset sizes) it is built shard by shard and its frames stay
+    on disk, a read-only memory map: the rest of it is small (`_large_dataset`)."""
     config = DatasetConfig(env, n_tasks, seed, split=split)
     cache = cache or ArtifactCache()
+    if n_tasks > SHARD_TASKS:
+        return _large_dataset(config, workers, cache)
     return cache.get_or_build("oracle_dataset", asdict(config), source_hash(*CODE),
                               lambda: generate_dataset(config, workers))
+
+
+# --- datasets at the paper's sizes ---------------------------------------------------------------
+SHARD_TASKS = 1000   # tasks per shard of a large dataset; a shard's frames (~0.7 GB) are the memory it needs
+
+
+def _large_dataset(config: DatasetConfig, workers: int, cache: ArtifactCache) -> OracleDataset:
+    """The dataset of `config.n_tasks` tasks, its frames a memory map of one file beside its cache entry.
+
+    Built in shards of `SHARD_TASKS` consecutive tasks, each cached as it is done (a killed build resumes
+    at the next shard), then joined. The tasks are those of the one-shard dataset and on (sampling is
+    sequential), so shard 0 is exactly `load_dataset(env, SHARD_TASKS)`; shard k > 0 draws its candidates
+    from its own stream."""
+    key, code = asdict(config), source_hash(*CODE)
+    frames_path = cache.path("oracle_dataset", key, code).with_suffix(".frames")
+    meta = cache.load("oracle_dataset", key, code)
+    if meta is None or not _frames_complete(frames_path, meta["shape"]):
+        meta = _build_large(config, workers, cache, frames_path)
+        cache.save("oracle_dataset", key, code, meta)
+    data = meta["dataset"]
+    data.frames = np.memmap(frames_path, dtype=np.uint8, mode="r", shape=meta["shape"])
+    return data
+
+
+def _frames_complete(path, shape) -> bool:
+    return path.exists() and path.stat().st_size == int(np.prod(shape))
+
+
+def _build_large(config: DatasetConfig, workers: int, cache: ArtifactCache, frames_path) -> dict:
+    """Generate (or take from the cache) every shard, then write their frames into one file."""
+    domain = get_domain(config.env)
+    tasks = list(enumerate(domain.sample_tasks(config.split, config.n_tasks, config.seed, purpose="train")))
+    shards = [_shard(config, k, tasks[start:start + SHARD_TASKS], workers, cache)
+              for k, start in enumerate(range(0, len(tasks), SHARD_TASKS))]
+    tmp = frames_path.with_suffix(".frames.tmp")
+    with open(tmp, "wb") as out:
+        for shard in shards:
+            out.write(np.ascontiguousarray(shard.frames).tobytes())
+    tmp.replace(frames_path)
+    joined = OracleDataset(config, None, np.concatenate([s.states for s in shards]),
+                           [w for s in shards for w in s.subgoals], [g for s in shards for g in s.goals],
+                           np.concatenate([s.task_index for s in shards]), [c for s in shards for c in s.candidates],
+                           np.concatenate([s.labels for s in shards]), sum(s.seconds for s in shards))
+    return {"dataset": joined, "shape": (len(joined),) + shards[0].frames.shape[1:]}
+
+
+def _shard(config: DatasetConfig, k: int, tasks: list, workers: int, cache: ArtifactCache) -> OracleDataset:
+    if k == 0:
+        return load_dataset(config.env, SHARD_TASKS, config.seed, workers, config.split, cache)
+    key = {"env": config.env, "seed": config.seed, "T": config.T, "split": config.split, "shard": k,
+           "shard_tasks": SHARD_TASKS, "tasks": len(tasks)}      # shared by every dataset that has this shard
+    rng = np.random.default_rng([config.seed, k])
+    return cache.get_or_build("oracle_dataset_shard", key, source_hash(*CODE),
+                              lambda: _oracle_dataset(config, tasks, rng, workers))

@@ -239,6 +239,7 @@ def _identity(cfg: AutoencoderConfig) -> dict:
 
 
 # --- D_video in latent space (what the diffusion model and g_psi train on) ------------------------
+ENCODE_CHUNK = 2048   # clips read from D_video at a time: a large dataset's frames stay on disk
 def tiled_first_frames(videos: np.ndarray, T: int = FRAMES_PER_SUBGOAL) -> np.ndarray:
     """(N,T',H,W,3) -> each video's first frame repeated T times (the conditioning video)."""
     return np.repeat(videos[:, :1], T, axis=1)
@@ -254,8 +255,10 @@ def encode_video_dataset(autoencoder: TriplaneAutoencoder, env: str, train_tasks
     if hit is not None:
         return hit
     videos, subgoals = load_dataset(env, train_tasks, seed=seed, workers=workers, cache=cache).video()
-    z = autoencoder.encode_numpy(videos)
-    latents = {"z": z, "first": autoencoder.encode_numpy(tiled_first_frames(videos)), "subgoals": list(subgoals),
+    parts = [(autoencoder.encode_numpy(chunk), autoencoder.encode_numpy(tiled_first_frames(chunk)))
+             for chunk in (np.asarray(videos[i:i + ENCODE_CHUNK]) for i in range(0, len(videos), ENCODE_CHUNK))]
+    z = torch.cat([zc for zc, _ in parts])
+    latents = {"z": z, "first": torch.cat([fc for _, fc in parts]), "subgoals": list(subgoals),
                "mean": z.mean(dim=(0, 2, 3), keepdim=True), "std": z.std(dim=(0, 2, 3), keepdim=True)}
     cache.save("video_latents", config, CODE_VERSION, latents)
     return latents

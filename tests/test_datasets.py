@@ -35,3 +35,21 @@ def test_dataset_is_cached_and_train_tasks_are_seen(tmp_path, paint_block):
     for goal in first.goals:
         colors, _ = paint_block.parse_goal(goal)
         assert paint_block.split_of(type("T", (), {"colors": colors})()) == "seen"
+
+
+def test_a_large_dataset_is_built_in_shards_with_its_frames_on_disk(tmp_path, monkeypatch):
+    from hip_lite import datasets
+    from hip_lite.datasets import DatasetConfig, generate_dataset
+
+    monkeypatch.setattr(datasets, "SHARD_TASKS", 2)
+    cache = ArtifactCache(tmp_path)
+    large = load_dataset("paint-block", 5, cache=cache)             # shards of 2, 2 and 1 tasks
+    whole = generate_dataset(DatasetConfig("paint-block", 5))
+    assert isinstance(large.frames, np.memmap) and large.frames.shape == whole.frames.shape
+    assert np.array_equal(large.frames, whole.frames) and np.array_equal(large.states, whole.states)
+    assert large.subgoals == whole.subgoals and list(large.task_index) == list(whole.task_index)
+    first = load_dataset("paint-block", 2, cache=cache)             # shard 0 is the two-task dataset itself
+    assert large.candidates[:len(first)] == first.candidates
+    assert [c[label] for c, label in zip(large.candidates, large.labels)] == large.subgoals
+    again = load_dataset("paint-block", 5, cache=cache)
+    assert again.seconds == large.seconds and np.array_equal(again.frames, large.frames)   # loaded, not rebuilt

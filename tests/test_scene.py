@@ -1,0 +1,80 @@
+"""The scenes (hip_lite.scene): the compliant suction cup, how far off a plan may be, and the calibrated scene."""
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+
+from hip_lite import pixel_tolerance, scene
+from hip_lite.envs.paint_block import BLOCK
+
+
+def _drive(env, robot, tip, suction: float):
+    q = robot.ik(tip, robot.joint_angles())
+    env.step(np.append(q - robot.joint_angles(), suction), render=False)
+
+
+def test_a_compliant_cup_reaches_under_its_face_and_gives_way(paint_block, paint_env):
+    paint_env.reset(paint_block.sample_tasks("seen", 1, 0)[0])
+    robot, block = paint_env.robot, paint_env.graspable_bodies()[0]
+    x, y, z = paint_env.pose(block)
+    top = z + BLOCK / 2
+    _drive(paint_env, robot, (x, y, top + 0.02), 1.0)
+    assert robot.grasped() is None                                   # a rigid cup 2 cm above holds nothing
+    _drive(paint_env, robot, (x, y, 0.15), 0.0)
+    robot.suction_stroke = 0.025
+    _drive(paint_env, robot, (x + BLOCK / 2 + 0.03, y, top - 0.005), 1.0)
+    assert robot.grasped() is None                                   # beside the block: not under the face
+    _drive(paint_env, robot, (x, y, 0.15), 0.0)
+    _drive(paint_env, robot, (x, y, top + 0.02), 1.0)
+    assert robot.grasped() == (block, -1)                            # 2 cm under the face: engaged
+    _drive(paint_env, robot, (x, y, top), 1.0)                       # pressed 2 cm into the table...
+    assert paint_env.pose(block)[2] > BLOCK / 2 - 0.005              # ...the plunger gives way
+
+
+def test_pixel_errors_move_the_plan_by_that_many_pixels(paint_block, paint_env):
+    paint_env.reset(paint_block.sample_tasks("unseen", 1, 0)[0])
+    waypoints = paint_env.subgoal_waypoints(paint_env.next_subgoal())
+    moved = pixel_tolerance.offset_waypoints(paint_env.camera, waypoints, 2.0, 1.0, np.random.default_rng(0))
+    cam = paint_env.camera
+    for i in (1, 4):                                                  # pick and place
+        before, after = np.array(waypoints[i].position), np.array(moved[i].position)
+        flat = np.array(cam.project((*after[:2], before[2]))) - np.array(cam.project(before))
+        assert abs(np.linalg.norm(flat) - 2.0) < 0.05                 # 2 px sideways in the image
+        up = np.array(cam.project(after)) - np.array(cam.project((*after[:2], before[2])))
+        assert abs(abs(up[1]) - 1.0) < 0.05                           # 1 px of height
+        assert np.allclose(np.array(moved[i - 1].position[:2]), after[:2])   # the hover above moves with it
+    rate, tried = pixel_tolerance.success_with_pixel_error("paint-block", 2, 0, 0)
+    assert rate == 1.0 and tried == sum(len(paint_block.plan_of(t)) for t in paint_block.sample_tasks("unseen", 2, 0))
+
+
+def test_calibrated_artifacts_are_kept_apart(monkeypatch):
+    monkeypatch.setenv(scene.SCENE_ENV_VAR, "calibrated")
+    assert scene.tagged_config({"env": "paint-block", "steps": 3}) == {"env": "paint-block", "steps": 3, "scene": "calibrated"}
+    assert scene.tagged_config({"env": "kitchen-tasks"}) == {"env": "kitchen-tasks"}
+    assert scene.tagged_weights_name("video_diffusion-object-arrange") == "video_diffusion-object-arrange@calibrated"
+    assert scene.tagged_weights_name("language_model") == "language_model"
+    with scene.legacy_scene():
+        assert scene.tagged_weights_name("video_diffusion-object-arrange") == "video_diffusion-object-arrange"
+    monkeypatch.setenv(scene.SCENE_ENV_VAR, "compliant")                # the legacy models serve the compliant cup
+    assert scene.tagged_config({"env": "paint-block"}) == {"env": "paint-block"}
+    monkeypatch.setenv(scene.SCENE_ENV_VAR, "nope")
+    try:
+        scene.active_scene()
+    except ValueError as exc:
+        assert "legacy, compliant, calibrated" in str(exc)
+    else:
+        raise AssertionError("an unknown scene was accepted")
+
+
+def test_the_calibrated_scene_is_larger_and_the_oracle_solves_it():
+    script = ("import json; from hip_lite.envs import paint_block as pb, object_catalogue as cat; "
+              "from hip_lite.evaluation import evaluate; "
+              "print(json.dumps([pb.BLOCK, cat.MAX_EXTENT, pb.PaintBlockEnv.suction_stroke] + "
+              "[evaluate(e, 'oracle', 'unseen', 3)['success_rate'] for e in ('paint-block', 'object-arrange')]))")
+    env = {**os.environ, scene.SCENE_ENV_VAR: "calibrated", "HIP_LITE_PROGRESS": "0"}
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, check=True)
+    block, extent, stroke, pb_success, oa_success = json.loads(out.stdout.strip().splitlines()[-1])
+    assert np.isclose(block, 0.05) and np.isclose(extent, 0.0625) and stroke == 0.025
+    assert pb_success == 1.0 and oa_success == 1.0

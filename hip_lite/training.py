@@ -22,6 +22,7 @@ from tqdm.auto import tqdm
 
 from hip_lite.cache import ArtifactCache
 from hip_lite.parallel import progress_enabled
+from hip_lite.scene import legacy_scene, scene_tag
 
 CHECKPOINT_EVERY_S = 120.0
 _USE_RELEASES = contextvars.ContextVar("use_releases", default=True)
@@ -68,6 +69,7 @@ def _deferred_signals():
     finally:
         for s, h in previous.items():
             signal.signal(s, signal.SIG_DFL if h is None else h)
+READS_OTHER_MODELS = ("autoencoder", "frame_encoder")   # identity keys naming the model whose outputs a model reads
 
 
 @dataclass
@@ -75,6 +77,7 @@ class TrainLog:
     steps: list[int] = field(default_factory=list)
     losses: list[float] = field(default_factory=list)
     seconds: list[float] = field(default_factory=list)   # cumulative training wall time
+    start_only: bool = False   # a warm start's log that marks initial weights, not a finished run (`legacy_start`)
 
     def append(self, step: int, loss: float, seconds: float) -> None:
         self.steps.append(step)
@@ -125,10 +128,22 @@ def released_run(weights: str, identity: Any) -> Callable[[], tuple[dict, TrainL
 
         state = load_if_released(weights, identity)   # a corrupt release raises: it is named, not retrained
         if state is None:
-            return None
+            return legacy_start(weights, identity)
         curve = weights_info(weights).get("training_curve")   # the LM was released before curves were kept
         return state, TrainLog.from_curve(curve) if curve else TrainLog()
     return warm
+
+
+def legacy_start(weights: str, identity: Any) -> tuple[dict, TrainLog] | None:
+    """A calibrated-scene model's first start (hip_lite.scene): the legacy scene's release of the same
+    model, as initial weights with an empty log (it then trains its whole budget); None elsewhere."""
+    from hip_lite.weights import load_if_released
+
+    if scene_tag(identity) is None or any(k in identity for k in READS_OTHER_MODELS):
+        return None   # a model that reads another's outputs would start from weights fitted to the legacy one's
+    with legacy_scene():
+        state = load_if_released(weights, None)   # corrupt ones raise
+    return None if state is None else (state, TrainLog(start_only=True))
 
 
 def lr_at(step: int, steps: int, lr: float, warmup: int = 100, decay: bool = True) -> float:
@@ -183,7 +198,7 @@ def train_resumable(name: str, config: Any, code_version: str, model: torch.nn.M
     if not _USE_RELEASES.get():
         warm_start = None
     warm = warm_start() if final is None and ckpt is None and warm_start is not None else None
-    if warm is not None and (not extendable or warm[1].steps_done >= steps):
+    if warm is not None and not warm[1].start_only and (not extendable or warm[1].steps_done >= steps):
         model.load_state_dict(warm[0])
         return TrainResult(model.eval(), warm[1], True, from_release=True)
     loss_fn = make_loss(model)
@@ -196,6 +211,7 @@ def train_resumable(name: str, config: Any, code_version: str, model: torch.nn.M
     elif warm is not None:
         model.load_state_dict(warm[0])
         log = warm[1]
+        log.start_only = False   # from here on it logs this run
         start_step = log.steps_done
 
     def save_checkpoint(step: int) -> None:

@@ -7,9 +7,11 @@ when that model trains (lazy): importing the video model switches torch to flush
 """
 from __future__ import annotations
 
+import contextlib
+
 from hip_lite.core.release import TrainedModel
 from hip_lite.core.scales import get_scale
-from hip_lite.core.training import TrainResult
+from hip_lite.core.training import TrainResult, without_releases
 
 
 def _language_model(env: str, scale: str) -> tuple[TrainedModel, tuple]:
@@ -88,15 +90,16 @@ TRAINABLE = {
 
 
 def train_model(name: str, env: str, scale: str, minutes: float | None = None, workers: int = 1,
-                release: bool = False) -> TrainResult:
-    """Train model `name` resumably and, with `release`, release it where `TrainedModel.releasable`;
-    raises ValueError listing the trainable models."""
+                release: bool = False, retrain: bool = False) -> TrainResult:
+    """Train model `name` resumably (not from its released weights if `retrain`) and, with `release`,
+    release it where `TrainedModel.releasable`; raises ValueError listing the trainable models."""
     if name not in TRAINABLE:
         raise ValueError(f"unknown model {name!r}; trainable models: {', '.join(TRAINABLE)}")
     get_scale(scale)
     model, inputs = TRAINABLE[name](env, scale)
     cfg = model.config(env, scale)
-    result = model.train(cfg, *inputs, minutes=minutes, workers=workers)
+    with without_releases() if retrain else contextlib.nullcontext():
+        result = model.train(cfg, *inputs, minutes=minutes, workers=workers)
     if release and model.releasable(result, scale):
         model.release(env, cfg, result, *inputs)
     return result

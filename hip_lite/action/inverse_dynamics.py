@@ -16,6 +16,7 @@ from hip_lite.action.encoders import EncoderConfig, load_init, make_encoder
 from hip_lite.core.cache import ArtifactCache
 from hip_lite.core.release import TrainedModel
 from hip_lite.core.scales import get_scale
+from hip_lite.core.scene import calibrated
 from hip_lite.core.training import TrainResult, train_resumable
 from hip_lite.core.weights import load_weights
 from hip_lite.envs.datasets import OracleDataset, load_dataset
@@ -42,6 +43,8 @@ class InverseDynamicsConfig:
 def inverse_dynamics_config(env: str, encoder: str, scale: str) -> InverseDynamicsConfig:
     """The `ci` or `full` preset: full trains ~10 epochs of 1000 tasks' frames; ci a few minutes' worth."""
     base = InverseDynamicsConfig(env=env, encoder=EncoderConfig(kind=encoder))
+    if calibrated(env):   # starts from the legacy scene's release (training.legacy_start): half the steps
+        base = replace(base, steps=3000)
     if get_scale(scale).name == "full":
         return base
     return replace(base, train_tasks=get_scale(scale).train_tasks, steps=150, batch_size=64)

@@ -7,7 +7,11 @@ an uninterrupted one would have.
 """
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import math
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
@@ -18,9 +22,55 @@ from tqdm.auto import tqdm
 
 from hip_lite.core.cache import ArtifactCache
 from hip_lite.core.parallel import progress_enabled
-from hip_lite.core.weights import WeightsError, load_weights, weights_info
+from hip_lite.core.scene import legacy_scene, scene_tag
+from hip_lite.core.weights import load_if_released, weights_info
 
 CHECKPOINT_EVERY_S = 120.0
+_USE_RELEASES = contextvars.ContextVar("use_releases", default=True)
+
+
+class TrainingInterrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM stopped training after a step; a checkpoint of that step was saved first."""
+
+    def __init__(self, name: str, step: int, steps: int, signum: int):
+        super().__init__(f"{name} stopped at step {step:,} of {steps:,} and saved a checkpoint there; "
+                         f"rerun the same command to continue from it")
+        self.step, self.signum = step, signum
+
+
+@contextlib.contextmanager
+def without_releases():
+    """Within it, training never starts from released weights (`train --retrain`): from scratch,
+    or from this cache's own checkpoint."""
+    token = _USE_RELEASES.set(False)
+    try:
+        yield
+    finally:
+        _USE_RELEASES.reset(token)
+
+
+@contextlib.contextmanager
+def _deferred_signals():
+    """SIGINT / SIGTERM only set a flag, read between steps, so the step in progress completes and is
+    checkpointed (a second signal stops at once). Only the main thread can handle signals."""
+    received: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield received
+        return
+
+    def handler(signum, frame):
+        if received:
+            raise KeyboardInterrupt
+        received.append(signum)
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)
+                if signal.getsignal(s) is not signal.SIG_IGN}   # e.g. SIGINT in a background job stays ignored
+    try:
+        yield received
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, signal.SIG_DFL if h is None else h)
+READS_OTHER_MODELS = ("autoencoder", "frame_encoder")   # identity keys naming the model whose outputs a model reads
 
 
 @dataclass
@@ -28,6 +78,7 @@ class TrainLog:
     steps: list[int] = field(default_factory=list)
     losses: list[float] = field(default_factory=list)
     seconds: list[float] = field(default_factory=list)   # cumulative training wall time
+    start_only: bool = False   # a warm start's log that marks initial weights, not a finished run (`legacy_start`)
 
     def append(self, step: int, loss: float, seconds: float) -> None:
         self.steps.append(step)
@@ -75,13 +126,22 @@ def released_run(weights: str, identity: Any) -> Callable[[], tuple[dict, TrainL
     """A `warm_start` for train_resumable: the released weights `weights`, with their loss curve as
     the log, when they were trained with exactly this `identity`; None otherwise."""
     def warm() -> tuple[dict, TrainLog] | None:
-        try:
-            state = load_weights(weights, identity)
-        except WeightsError:
-            return None
+        state = load_if_released(weights, identity)   # a corrupt release raises: it is named, not retrained
+        if state is None:
+            return legacy_start(weights, identity)
         curve = weights_info(weights).get("training_curve")   # the LM was released before curves were kept
         return state, TrainLog.from_curve(curve) if curve else TrainLog()
     return warm
+
+
+def legacy_start(weights: str, identity: Any) -> tuple[dict, TrainLog] | None:
+    """A calibrated-scene model's first start (hip_lite.core.scene): the legacy scene's release of the same
+    model, as initial weights with an empty log (it then trains its whole budget); None elsewhere."""
+    if scene_tag(identity) is None or any(k in identity for k in READS_OTHER_MODELS):
+        return None   # a model that reads another's outputs would start from weights fitted to the legacy one's
+    with legacy_scene():
+        state = load_if_released(weights, None)   # corrupt ones raise
+    return None if state is None else (state, TrainLog(start_only=True))
 
 
 def lr_at(step: int, steps: int, lr: float, warmup: int = 100, decay: bool = True) -> float:
@@ -121,15 +181,22 @@ def train_resumable(name: str, config: Any, code_version: str, model: torch.nn.M
     survive a fresh machine, the weights in the repository do). Released weights of a fixed budget are a
     finished run and are returned as they are, without loading any data; an extendable run continues
     from them up to `steps`, with a fresh optimiser.
+
+    SIGINT / SIGTERM let the step in progress finish, checkpoint it and raise `TrainingInterrupted`. A
+    finished run of a fixed budget drops its checkpoint (an extendable one keeps it to continue from).
     """
     cache = cache or ArtifactCache()
     final = cache.load(name, config, code_version)
     if final is not None and (not extendable or final["log"].steps_done >= steps):
+        if not extendable:   # a run finished before finished runs dropped their checkpoint
+            cache.remove(name + ".checkpoint", config, code_version)
         model.load_state_dict(final["model"])
         return TrainResult(model.eval(), final["log"], True)
     ckpt = cache.load(name + ".checkpoint", config, code_version)
+    if not _USE_RELEASES.get():
+        warm_start = None
     warm = warm_start() if final is None and ckpt is None and warm_start is not None else None
-    if warm is not None and (not extendable or warm[1].steps_done >= steps):
+    if warm is not None and not warm[1].start_only and (not extendable or warm[1].steps_done >= steps):
         model.load_state_dict(warm[0])
         return TrainResult(model.eval(), warm[1], True, from_release=True)
     loss_fn = make_loss(model)
@@ -142,6 +209,7 @@ def train_resumable(name: str, config: Any, code_version: str, model: torch.nn.M
     elif warm is not None:
         model.load_state_dict(warm[0])
         log = warm[1]
+        log.start_only = False   # from here on it logs this run
         start_step = log.steps_done
 
     def save_checkpoint(step: int) -> None:
@@ -154,30 +222,38 @@ def train_resumable(name: str, config: Any, code_version: str, model: torch.nn.M
     bar = tqdm(range(start_step, steps), initial=start_step, total=steps, desc=name,
                disable=not progress_enabled(), leave=False)
     step = start_step
-    for step in bar:
-        for group in optimizer.param_groups:
-            group["lr"] = lr_at(step, steps, lr, decay=not extendable)
-        loss = loss_fn(model, np.random.default_rng([seed, step]))
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-        optimizer.step()
-        if after_step is not None:
-            after_step(model)
-        log.append(step, loss.item(), offset + time.time() - began)
-        if step % 20 == 0:
-            bar.set_postfix(loss=f"{np.mean(log.losses[-20:]):.4f}")
-        if time.time() - last_save > CHECKPOINT_EVERY_S:
-            save_checkpoint(step + 1)
-            last_save = time.time()
-        if minutes is not None and time.time() - began > 60 * minutes and step + 1 < steps:
-            save_checkpoint(step + 1)
-            model.eval()
-            if extendable:
-                cache.save(name, config, code_version, {"model": model.state_dict(), "log": log})
-            return TrainResult(model, log, False)
+    with _deferred_signals() as received:
+        for step in bar:
+            for group in optimizer.param_groups:
+                group["lr"] = lr_at(step, steps, lr, decay=not extendable)
+            loss = loss_fn(model, np.random.default_rng([seed, step]))
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+            optimizer.step()
+            if after_step is not None:
+                after_step(model)
+            log.append(step, loss.item(), offset + time.time() - began)
+            if step % 20 == 0:
+                bar.set_postfix(loss=f"{np.mean(log.losses[-20:]):.4f}")
+            if time.time() - last_save > CHECKPOINT_EVERY_S:
+                save_checkpoint(step + 1)
+                last_save = time.time()
+            if received:   # Ctrl-C or SIGTERM: keep this step's work, as the periodic checkpoint does
+                save_checkpoint(step + 1)
+                bar.close()   # clears the bar's line before the caller prints the message
+                model.eval()
+                raise TrainingInterrupted(name, step + 1, steps, received[0])
+            if minutes is not None and time.time() - began > 60 * minutes and step + 1 < steps:
+                save_checkpoint(step + 1)
+                model.eval()
+                if extendable:
+                    cache.save(name, config, code_version, {"model": model.state_dict(), "log": log})
+                return TrainResult(model, log, False)
     model.eval()
     if extendable:
         save_checkpoint(steps)   # what a longer run continues from
     cache.save(name, config, code_version, {"model": model.state_dict(), "log": log})
+    if not extendable:   # nothing continues from it now: it held the model again, and Adam's two moments
+        cache.remove(name + ".checkpoint", config, code_version)
     return TrainResult(model, log, True)

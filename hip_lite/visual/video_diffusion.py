@@ -16,8 +16,9 @@ import torch
 from hip_lite.core.cache import ArtifactCache
 from hip_lite.core.release import TrainedModel
 from hip_lite.core.scales import get_scale
+from hip_lite.core.scene import legacy_scene, scene_tag
 from hip_lite.core.training import TrainLog, TrainResult, train_resumable
-from hip_lite.core.weights import WeightsError, load_weights
+from hip_lite.core.weights import WeightsError, load_if_released
 from hip_lite.visual.grounding import dataset_cells, pretrain
 from hip_lite.visual.noise_model import (CODE_VERSION, DiffusionConfig, SubgoalTokens, TextEncoder, VideoDiffusion,
                                          diffusion_config, identity, net_from_ema)
@@ -73,10 +74,10 @@ def train_diffusion(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: 
     def from_release() -> tuple[dict, TrainLog] | None:
         """Continue from the released weights when they are this very model (same identity); else a
         grounded model grows out of the same model without grounding (`_grown_from_ungrounded`)."""
-        try:
-            state = load_weights(MODEL.weights_name(cfg.env), key)
-        except WeightsError:
-            return _grown_from_ungrounded(cfg, autoencoder, lm, model, cache, training_data)
+        state = load_if_released(MODEL.weights_name(cfg.env), key)   # corrupt ones raise
+        if state is None:
+            return _grown_from_ungrounded(cfg, autoencoder, lm, model, cache, training_data) or \
+                _from_legacy_scene(cfg)
         # only the EMA ships: the raw network restarts from it, which costs little this late in training
         save_snapshot(cache, key, int(state["ema_updates"]), state)
         return {**state, **net_from_ema(state)}, TrainLog.from_curve(MODEL.released_info(cfg.env)["training_curve"])
@@ -85,15 +86,27 @@ def train_diffusion(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: 
                            cfg.seed, minutes, cache, after_step=after_step, extendable=True, warm_start=from_release)
 
 
+def _from_legacy_scene(cfg: DiffusionConfig) -> tuple[dict, TrainLog] | None:
+    """A calibrated-scene model's first start (hip_lite.core.scene): the legacy scene's released model of
+    the same config, with an empty log. Its latents came from another autoencoder, but arm, objects and text
+    look alike in both scenes; the data's standardisation is reset from the new latents (`make_loss`)."""
+    if scene_tag({"env": cfg.env}) is None:
+        return None
+    with legacy_scene():
+        state = load_if_released(MODEL.weights_name(cfg.env), None)   # corrupt ones raise
+    if state is None:
+        return None
+    state["ema_updates"] = torch.zeros((), dtype=torch.long)   # steps count from this start
+    return {**state, **net_from_ema(state)}, TrainLog()
+
+
 def _ungrounded_state(cfg: DiffusionConfig, autoencoder, lm, cache: ArtifactCache) -> tuple[dict, TrainLog] | None:
     """The EMA state and log of this model without grounding: a run in the cache, else released weights."""
     parent = identity(replace(cfg, grounding_heads=0), autoencoder, lm)
     for name in ("video_diffusion", "video_diffusion.checkpoint"):    # a finished run, or one in progress
         if (run := cache.load(name, parent, CODE_VERSION)) is not None:
             return {k: v for k, v in run["model"].items() if not k.startswith("net.")}, run["log"]
-    try:
-        state = load_weights(MODEL.weights_name(cfg.env), parent)
-    except WeightsError:
+    if (state := load_if_released(MODEL.weights_name(cfg.env), parent)) is None:
         return None
     return state, TrainLog.from_curve(MODEL.released_info(cfg.env)["training_curve"])
 

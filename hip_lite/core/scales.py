@@ -14,6 +14,7 @@ FRAMES_PER_SUBGOAL = 16
 @dataclass(frozen=True)
 class NotebookSizes:
     """What each notebook evaluates at a scale, by notebook: a notebook asks its scale, never tests its name."""
+    tolerance_tasks: int         # 00: unseen tasks of the live pixel-tolerance check
     mc_samples: int              # 01: Monte Carlo plans per goal and M
     heldout_tasks: int           # 02: unseen tasks per domain for the held-out D_classify
     sweep_tasks: int             # 02: the smaller training set of f_phi's accuracy-vs-data curve
@@ -41,11 +42,13 @@ class Scale:
 
 SCALES = {
     "ci": Scale(name="ci", train_tasks=16, eval_tasks=4, eval_seeds=(0,), sizes=NotebookSizes(
-        mc_samples=2_000, heldout_tasks=25, sweep_tasks=8, elbo_rows=24, plan_tasks=6, sweep_cases=8,
+        tolerance_tasks=2, mc_samples=2_000, heldout_tasks=25, sweep_tasks=8, elbo_rows=24,
+        plan_tasks=6, sweep_cases=8,
         trained_encoders=("resnet",), replay_tasks=8, domain_replay_tasks=2, splits=("unseen",), ablations=(),
         one_seed=True, other_domains=True)),
     "full": Scale(name="full", train_tasks=1000, eval_tasks=50, eval_seeds=(0, 1, 2), dataset_workers=2, sizes=NotebookSizes(
-        mc_samples=20_000, heldout_tasks=300, sweep_tasks=125, elbo_rows=400, plan_tasks=50, sweep_cases=100,
+        tolerance_tasks=20, mc_samples=20_000, heldout_tasks=300, sweep_tasks=125, elbo_rows=400,
+        plan_tasks=50, sweep_cases=100,
         trained_encoders=("resnet", "vit"), replay_tasks=50, domain_replay_tasks=50, splits=("seen", "unseen"),
         ablations=("hip-no-visual-refinement", "hip-no-refinement"), one_seed=False, other_domains=False)),
 }

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+import matplotlib.pyplot as plt
 import numpy as np
 
 from hip_lite.core.figures import load_result, save_result
@@ -31,6 +32,21 @@ def pixel_jacobian(camera: Camera, point, step: float = 1e-3) -> np.ndarray:
     point = np.asarray(point, dtype=float)
     centre = np.array(camera.project(point))
     return np.stack([(np.array(camera.project(point + step * axis)) - centre) / step for axis in np.eye(3)], axis=1)
+
+
+def pixels_per_cm(env_name: str, n_tasks: int = 20, seed: int = 0, split: str = "unseen") -> dict:
+    """Median image pixels per cm of lateral (table-plane) and of height motion at the oracle's pick
+    points of `n_tasks` tasks' first subgoals: what 1 cm of error looks like to the 48 x 64 camera."""
+    domain = get_domain(env_name)
+    lateral, height = [], []
+    with domain.make_env() as env:
+        for task in domain.sample_tasks(split, n_tasks, seed):
+            env.reset(task)
+            waypoints = env.subgoal_waypoints(env.next_subgoal())
+            jacobian = pixel_jacobian(env.camera, waypoints[_grasp_points(waypoints)[0]].position) / 100
+            lateral.append(np.sqrt(abs(np.linalg.det(jacobian[:, :2]))))   # the geometric mean of the two axes
+            height.append(abs(jacobian[1, 2]))
+    return {"lateral_px_per_cm": float(np.median(lateral)), "height_px_per_cm": float(np.median(height))}
 
 
 def _grasp_points(waypoints: list[Waypoint]) -> tuple[int, int]:
@@ -87,6 +103,25 @@ def tolerance_table(env_name: str, n_tasks: int, errors=ERRORS_PX, seed: int = 0
         rate, tried = success_with_pixel_error(env_name, n_tasks, lateral, height, seed)
         rows.append({"lateral_px": lateral, "height_px": height, "success": rate, "subgoals": tried})
     return rows
+
+
+def tolerance_figure(tables: dict):
+    """One panel per domain: the fraction of subgoals held at each pixel error, one bar per scene."""
+    fig, axes = plt.subplots(1, len(tables), figsize=(5.2 * len(tables), 3.1), sharey=True, squeeze=False)
+    for ax, (env_name, by_scene) in zip(axes[0], tables.items()):
+        errors = [(r["lateral_px"], r["height_px"]) for r in by_scene["legacy"]]
+        width = 0.8 / len(by_scene)
+        for k, (scene, rows) in enumerate(by_scene.items()):
+            held = {(r["lateral_px"], r["height_px"]): r["success"] for r in rows}
+            ax.bar(np.arange(len(errors)) + (k - (len(by_scene) - 1) / 2) * width,
+                   [held.get(e, np.nan) for e in errors], width, label=scene)
+        ax.set_xticks(range(len(errors)), [f"{a}, {b}" for a, b in errors])
+        ax.set_xlabel("pixel error of the plan (lateral, height)")
+        ax.set_title(env_name)
+    axes[0][0].set_ylabel("subgoals that still hold")
+    axes[0][-1].legend(title="scene", fontsize=8)
+    fig.tight_layout()
+    return fig
 
 
 def record(env_name: str, rows: list[dict], n_tasks: int) -> None:

@@ -29,7 +29,10 @@ def cli_env(tmp_path, **extra):
     return {**env, **extra}
 
 
-def run_cli(tmp_path, *args, timeout=120, **env):
+HANG = 600   # s: a guard against a hung command, not a speed bound (a ci training run takes ~1 min alone, much longer on a loaded machine)
+
+
+def run_cli(tmp_path, *args, timeout=HANG, **env):
     return subprocess.run([sys.executable, "-m", "hip_lite", *args], capture_output=True, text=True,
                           cwd=REPO_ROOT, timeout=timeout, env=cli_env(tmp_path, **env))
 
@@ -122,14 +125,14 @@ def _read_into(stream, chunks):
         chunks.append(chunk)
 
 
-def _interrupt_when(proc, chunks, ready, sig=signal.SIGINT, group=False, limit=120):
+def _interrupt_when(proc, chunks, ready, sig=signal.SIGINT, group=False, limit=HANG):
     """Send `sig` to `proc` (its process group if `group`, as a terminal's Ctrl-C does) once `ready()`."""
     deadline = time.time() + limit
     while not ready() and proc.poll() is None and time.time() < deadline:
         time.sleep(0.1)
     assert proc.poll() is None, b"".join(chunks).decode()
     os.killpg(proc.pid, sig) if group else proc.send_signal(sig)
-    proc.wait(timeout=120)
+    proc.wait(timeout=HANG)
     return b"".join(chunks).decode()
 
 

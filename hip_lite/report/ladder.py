@@ -17,16 +17,13 @@ import sys
 import time
 from dataclasses import asdict, dataclass
 
+import matplotlib.pyplot as plt
 import numpy as np
 
-from hip_lite.action import inverse_dynamics as inverse_dynamics_model
 from hip_lite.core.figures import load_result, save_result
 from hip_lite.core.scene import SCENE_ENV_VAR, active_scene, run_in_scene
 from hip_lite.core.weights import WeightsError, weights_info
 from hip_lite.planners.evaluation import completion_after, evaluate
-from hip_lite.task import language
-from hip_lite.visual import plan_evaluation as pe
-from hip_lite.visual.video_planner import VideoPlanner
 
 LOOP_PLANNERS = ("hip", "hip-oracle-subgoals")
 # the released models a domain's HiP reads, by weights name (the language model is shared by the domains)
@@ -58,6 +55,12 @@ def rung(name: str) -> Rung:
 
 def plan_success(env: str, n_cases: int = 100, seed: int = 0) -> dict:
     """Notebook 03's measure: plan success and failure outcomes of the released planner on its unseen subgoals."""
+    # lazy: importing the video model flushes denormal floats (visual.noise_model); reading the ladder must not
+    from hip_lite.action import inverse_dynamics as inverse_dynamics_model
+    from hip_lite.task import language
+    from hip_lite.visual import plan_evaluation as pe
+    from hip_lite.visual.video_planner import VideoPlanner
+
     cases = pe.unseen_subgoal_cases(env, 50, seed=seed)
     chosen = [cases[i] for i in np.random.default_rng([seed, 1]).permutation(len(cases))[:n_cases]]
     planner = VideoPlanner.released(env, language.load_released())
@@ -111,6 +114,38 @@ def record(env: str, row: dict) -> None:
     ordered = {r.name: rungs[r.name] for r in RUNGS if r.name in rungs}
     save_result({"rungs": ordered}, f"ladder_{env}", "full", seeds=row["seeds"], tasks={"unseen": row["loop_tasks"]},
                 env=env, notebook="05_hip")
+
+
+def committed_rungs(env: str) -> list[dict]:
+    """The committed rungs of `env`'s ladder, in ladder order (none measured yet: empty)."""
+    return list(((load_result(f"ladder_{env}", "full") or {}).get("rungs") or {}).values())
+
+
+def rung_summary(row: dict) -> dict:
+    """One rung's headline numbers: plan success and closed-loop success (in %, mean over seeds) per planner,
+    and the CPU-minutes recorded with the models it read."""
+    loop = {planner: 100 * float(np.mean(v["success"])) for planner, v in row["loop"].items()}
+    trained = [m for m in row["training_minutes"].values() if m is not None]
+    return {"rung": row["name"], "change": row["change"], "plan_success": 100 * row["plan_success"], **loop,
+            "training_cpu_minutes": round(sum(trained), 1)}
+
+
+def ladder_figure(ladders: dict[str, list[dict]]):
+    """One panel per domain: plan success and closed-loop success of each planner, rung by rung."""
+    fig, axes = plt.subplots(1, len(ladders), figsize=(5.2 * len(ladders), 3.1), sharey=True, squeeze=False)
+    for ax, (env, rows) in zip(axes[0], ladders.items()):
+        summaries = [rung_summary(r) for r in rows]
+        keys = ["plan_success", *LOOP_PLANNERS]
+        width = 0.8 / len(keys)
+        for k, key in enumerate(keys):
+            ax.bar(np.arange(len(rows)) + (k - (len(keys) - 1) / 2) * width, [s.get(key, np.nan) for s in summaries],
+                   width, label=key.replace("_", " ") if key == "plan_success" else f"{key} (closed loop)")
+        ax.set_xticks(range(len(rows)), [s["rung"] for s in summaries])
+        ax.set_title(env)
+    axes[0][0].set_ylabel("success (%)")
+    axes[0][-1].legend(fontsize=8)
+    fig.tight_layout()
+    return fig
 
 
 def main(argv=None) -> None:

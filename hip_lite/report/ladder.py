@@ -5,7 +5,7 @@ Every rung adds one change to the rung before and is measured the same way:
   executed through the inverse dynamics from the state the oracle reaches), with what the failed plans did;
 - the closed loop on unseen tasks: success and progress of `hip` and `hip-oracle-subgoals`, and how
   often a plan completes its subgoal as a task's first plan, after a completed one and after a failed one;
-- what its models cost to train (CPU-minutes in their released weights' records).
+- what its models cost to train (the minutes of training, wall time, in their released weights' records).
 
 A rung's scene (hip_lite.core.scene) is fixed when the package is imported, so each rung is measured in its
 own process: `python -m hip_lite.report.ladder --env ENV --rung NAME` starts one with the rung's scene.
@@ -83,7 +83,7 @@ def closed_loop(env: str, tasks: int, seeds, workers: int = 1) -> dict:
 
 
 def training_minutes(env: str) -> dict:
-    """CPU-minutes of training recorded with each released model the domain's HiP reads (None: not released)."""
+    """Minutes of training (wall time) recorded with each released model the domain's HiP reads (None: not released)."""
     minutes = {}
     for pattern in MODELS:
         name = pattern.format(env=env)
@@ -123,11 +123,11 @@ def committed_rungs(env: str) -> list[dict]:
 
 def rung_summary(row: dict) -> dict:
     """One rung's headline numbers: plan success and closed-loop success (in %, mean over seeds) per planner,
-    and the CPU-minutes recorded with the models it read."""
+    and the minutes of training recorded with the models it read."""
     loop = {planner: 100 * float(np.mean(v["success"])) for planner, v in row["loop"].items()}
     trained = [m for m in row["training_minutes"].values() if m is not None]
     return {"rung": row["name"], "change": row["change"], "plan_success": 100 * row["plan_success"], **loop,
-            "training_cpu_minutes": round(sum(trained), 1)}
+            "training_minutes": round(sum(trained), 1)}
 
 
 def ladder_figure(ladders: dict[str, list[dict]]):

@@ -45,12 +45,16 @@ def test_bad_input_is_one_line_without_traceback(args, needle):
     assert len(lines) == 1 and needle in lines[0] and "Traceback" not in out.stderr
 
 
-def test_demo_writes_a_gif(tmp_path):
+@pytest.mark.parametrize("goal", [
+    "in brown box, stack pink block on red block and place blue block left of them",
+    "stack pink block on yellow block and place green block right of them",    # the paper's own example (section 3)
+])
+def test_demo_writes_a_gif(tmp_path, goal):
     gif = tmp_path / "demo.gif"
-    out = run_cli("demo", "--env", "paint-block", "--planner", "oracle", "--goal",
-                  "in brown box, stack pink block on red block and place blue block left of them", "--out", str(gif))
+    out = run_cli("demo", "--env", "paint-block", "--planner", "oracle", "--goal", goal, "--out", str(gif))
     assert out.returncode == 0, out.stderr
     assert gif.read_bytes()[:6] == b"GIF89a" and "success: 1.00" in out.stdout
+    assert "goal: in brown box, " in out.stdout    # the build goes in the brown box either way
 
 
 @pytest.mark.slow

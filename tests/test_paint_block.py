@@ -35,6 +35,17 @@ def test_goal_round_trip(paint_block):
         assert colors == task.colors and relations == task.relations
 
 
+def test_the_papers_goal_phrasing_is_the_same_goal(paint_block):
+    """The paper's example goal (section 3) leaves out "in brown box,"; it names the same task."""
+    paper = "stack pink block on yellow block and place green block right of them"
+    assert paint_block.parse_goal(paper) == paint_block.parse_goal("in brown box, " + paper) == \
+        (("yellow", "pink", "green"), ("on", "right of"))
+    task = paint_block.task_from_goal(paper, seed=0)
+    assert paint_block.goal_text(task) == "in brown box, " + paper
+    with pytest.raises(ValueError, match="grammar"):
+        paint_block.parse_goal("in brown box stack pink block on yellow block")
+
+
 @pytest.mark.parametrize("goal, needle", [
     ("in brown box, stack magenta block on red block and place blue block left of them", "valid colours"),
     ("in brown box, stack pink block under red block and place blue block left of them", "valid relations"),

@@ -1,6 +1,8 @@
 """paint-block (paper section 4.1): paint white blocks in colour bowls, then build in the brown box.
 
-Goal: "in brown box, stack pink block on yellow block and place green block right of them".
+Goal: "in brown box, stack pink block on yellow block and place green block right of them". The parser
+also takes the paper's own phrasing (section 3), without "in brown box,": every paint-block build goes in
+the one brown box, so the prefix names nothing a goal could change and `goal_text` always writes it.
 The first block (A) goes into the middle of the box, the second (B) on / left of / right of A,
 the third (C) on B, or left / right of the pair. A block of a final colour may be missing: then a
 white block must first be placed in that colour's bowl, which paints it. Tasks have 4-6 subgoals:
@@ -66,7 +68,7 @@ def _color_triples_by_split() -> dict[str, frozenset]:
 
 COLOR_SPLITS = _color_triples_by_split()
 _GOAL_WORDS = ("in", "brown", "box", "stack", "place", "block", "on", "left", "right", "of", "and", "them")
-_GOAL_RE = re.compile(r"^in brown box (stack|place) (\w+) block (on|left of|right of) (\w+) block "
+_GOAL_RE = re.compile(r"^(?:in brown box )?(stack|place) (\w+) block (on|left of|right of) (\w+) block "
                       r"and place (\w+) block (on|left of|right of) them$")
 _SUBGOAL_RE = re.compile(r"^place (\w+) block (in|on|left of|right of) (\w+) (block|bowl|box)$")
 
@@ -99,7 +101,8 @@ class PaintBlock(Domain):
         return f"in brown box, {first} and place {c} block {r2} them"
 
     def parse_goal(self, text: str) -> tuple[tuple[str, str, str], tuple[str, str]]:
-        """Goal text -> (colours A, B, C; relations). Raises ValueError naming the vocabulary."""
+        """Goal text -> (colours A, B, C; relations). Raises ValueError naming the vocabulary. "in brown box," is
+        optional (the paper's example goal leaves it out): the build goes in the brown box either way."""
         unknown = [w for w in words(text) if w not in _GOAL_WORDS and w not in COLORS]
         if unknown:
             raise ValueError(f"unknown word(s) {', '.join(map(repr, unknown))} in goal; valid colours: "
@@ -107,9 +110,10 @@ class PaintBlock(Domain):
                              f"{', '.join(_GOAL_WORDS)}")
         match = _GOAL_RE.match(" ".join(words(text)))
         if not match or (match[1] == "stack") != (match[3] == "on"):
-            raise ValueError("goal does not follow the paint-block grammar, e.g. 'in brown box, stack pink "
+            raise ValueError("goal does not follow the paint-block grammar, e.g. '[in brown box,] stack pink "
                              "block on yellow block and place green block right of them' ('stack' goes "
-                             "with 'on', 'place' with 'left of'/'right of')")
+                             "with 'on', 'place' with 'left of'/'right of'; the build goes in the brown box "
+                             "with or without the prefix)")
         colors = (match[4], match[2], match[5])
         if len(set(colors)) < 3 or any(col not in COLORS for col in colors):
             raise ValueError(f"a goal names three different colours from: {', '.join(COLORS)}")

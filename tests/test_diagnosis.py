@@ -45,7 +45,7 @@ def _episode(domain, env, planner):
 def test_the_oracle_has_nothing_to_diagnose(paint_block):
     with paint_block.make_env() as env:
         result, steps = _episode(paint_block, env, OraclePlanner())
-    assert result.success == 1.0 and all(s.achieved and s.plan.subgoal == s.oracle_subgoal for s in steps)
+    assert result.success == 1.0 and all(s.completed and s.plan.subgoal == s.oracle_subgoal for s in steps)
     assert result.progress == 1.0
 
 
@@ -66,3 +66,29 @@ def test_each_planted_cause_is_found(paint_block):
         final = env.state()
         assert failure_cause(env, steps, FakeInverseDynamics(env), T) == ("bad video", 0)
         assert np.allclose(env.state(), final)   # the diagnosis leaves the final state as it was
+
+
+class NamesAHeldSubgoal(OraclePlanner):
+    """Names a subgoal whose effect already holds (painting a colour that is there), then the oracle's next."""
+
+    def __init__(self):
+        super().__init__()
+        self.name, self.calls = "names-a-held-subgoal", 0
+
+    def plan(self, obs, timer):
+        self.calls += 1
+        if self.calls == 1:
+            held = [f"place white block in {c} bowl" for c, need in zip(self.task.colors, self.task.needs_paint) if not need]
+            return SubgoalPlan(held[0], np.zeros((T - 1, 7)))
+        return super().plan(obs, timer)
+
+
+def test_steps_and_episodes_count_a_completed_subgoal_the_same_way(paint_block):
+    """A step whose subgoal already held before its plan ran is not completed, in the steps as in the episode."""
+    task = next(t for t in paint_block.sample_tasks("unseen", 20, 0) if not all(t.needs_paint))
+    diagnosed = DiagnosedPlanner(NamesAHeldSubgoal())
+    with paint_block.make_env() as env:
+        result = run_episode(paint_block, env, diagnosed, task)
+        steps = diagnosed.finish()
+    assert steps[0].held_before and not steps[0].completed and not result.completed[0]
+    assert [s.completed for s in steps] == result.completed and all(result.completed[1:])

@@ -26,7 +26,8 @@ class Step:
     observation: np.ndarray
     oracle_subgoal: str | None
     plan: SubgoalPlan | None = None
-    achieved: bool | None = None
+    held_before: bool | None = None     # the chosen subgoal's effect held before its plan ran
+    completed: bool | None = None       # as `run_episode` counts it: held after the plan ran and not before
 
 
 class DiagnosedPlanner(Planner):
@@ -42,6 +43,8 @@ class DiagnosedPlanner(Planner):
         self._judge_last()
         step = Step(self.env.snapshot(), obs, self.env.next_subgoal())
         step.plan = self.inner.plan(obs, timer)
+        if step.plan is not None:
+            step.held_before = bool(self.env.subgoal_done(step.plan.subgoal))
         self.steps.append(step)
         return step.plan
 
@@ -51,8 +54,9 @@ class DiagnosedPlanner(Planner):
         return self.steps
 
     def _judge_last(self) -> None:
-        if self.steps and self.steps[-1].plan is not None and self.steps[-1].achieved is None:
-            self.steps[-1].achieved = bool(self.env.subgoal_done(self.steps[-1].plan.subgoal))
+        last = self.steps[-1] if self.steps else None
+        if last is not None and last.plan is not None and last.completed is None:
+            last.completed = not last.held_before and bool(self.env.subgoal_done(last.plan.subgoal))
 
 
 def failure_cause(env, steps: list[Step], inverse_dynamics, T: int) -> tuple[str, int | None]:
@@ -65,7 +69,7 @@ def failure_cause(env, steps: list[Step], inverse_dynamics, T: int) -> tuple[str
                 break
             if step.plan.subgoal != step.oracle_subgoal:
                 return "wrong subgoal", i
-            if step.achieved:
+            if step.completed:
                 continue
             env.restore(step.snapshot)
             try:

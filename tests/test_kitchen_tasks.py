@@ -238,3 +238,14 @@ def test_dataset_generation(kitchen):
     assert data.frames.shape == (sum(per_task), 16, 48, 64, 3) and data.frames.dtype == np.uint8
     assert all(len(c) == kitchen.num_candidates for c in data.candidates)
     assert [c[label] for c, label in zip(data.candidates, data.labels)] == data.subgoals
+
+
+def test_doing_nothing_scores_the_subtasks_that_start_done(kitchen):
+    """The floor beside kitchen-tasks' success: the subtask that may start done counts, 1/4 each; on
+    paint-block nothing holds at the start."""
+    from hip_lite.planners.evaluation import do_nothing_success
+    tasks = kitchen.sample_tasks("unseen", 16, 3)
+    expected = np.mean([0.25 if t.completed else 0.0 for t in tasks])
+    assert 0 < expected < 0.25
+    assert do_nothing_success("kitchen-tasks", "unseen", 16, seed=3) == pytest.approx(expected)
+    assert do_nothing_success("paint-block", "unseen", 4, seed=3) == 0.0

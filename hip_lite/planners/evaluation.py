@@ -51,6 +51,21 @@ def evaluate(env: str, planner: str, split: str, tasks: int, seed: int = 0, scal
             "results": sorted(rows, key=lambda r: r["task"]), "timing": timer.summary()}
 
 
+def do_nothing_success(env: str, split: str, tasks: int, seed: int = 0) -> float:
+    """The success rate of a robot that does nothing, on the tasks `evaluate(env, ..., split, tasks, seed)`
+    draws: what already holds at the start. The floor beside a success rate: kitchen-tasks counts a subtask
+    that starts done (with probability 0.5 one of the four, as in the paper), so doing nothing scores about
+    1/8 there; paint-block and object-arrange start with nothing done."""
+    domain = get_domain(env)
+    check_split(split)
+    scores = []
+    with domain.make_env() as world:
+        for task in domain.sample_tasks(split, tasks, seed):
+            world.reset(task)
+            scores.append(float(world.success()))
+    return float(np.mean(scores)) if scores else 0.0
+
+
 def completion_after(reports) -> dict:
     """How often an executed plan completed its subgoal, by what came before it in its episode: the task's
     first plan, a plan after a completed one, a plan after a failed one; (completed, plans) each, summed

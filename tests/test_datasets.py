@@ -59,3 +59,26 @@ def test_a_large_dataset_is_built_in_shards_with_its_frames_on_disk(tmp_path, mo
     assert [c[label] for c, label in zip(large.candidates, large.labels)] == large.subgoals
     again = load_dataset("paint-block", 5, cache=cache)
     assert again.seconds == large.seconds and np.array_equal(again.frames, large.frames)   # loaded, not rebuilt
+
+
+def test_another_valid_order_is_a_valid_next_step_and_a_wrong_step_is_not(tmp_path, paint_block):
+    """valid_next_steps: the row's own subgoal is valid; painting the other missing colour first is too
+    (the oracle still completes the task); a subgoal outside the plan, or the last build step first, is not."""
+    from hip_lite.envs.datasets import valid_next_steps
+    data = load_dataset("paint-block", 6, cache=ArtifactCache(tmp_path))
+    tasks = paint_block.sample_tasks("seen", 6, 0, purpose="train")
+    i = next(i for i in range(len(data)) if data.task_index[i] != data.task_index[i - 1] and
+             sum(tasks[data.task_index[i]].needs_paint) >= 2)    # a task's first row, two colours to paint
+    task = tasks[data.task_index[i]]
+    plan = paint_block.plan_of(task)
+    painted_later = next(c for c, need in zip(task.colors, task.needs_paint) if need and plan[0] != f"place white block in {c} bowl")
+    choices = [f"place white block in {painted_later} bowl",                     # another valid order
+               next(w for w in paint_block.candidate_subgoals(data.goals[i]) if w not in plan),   # not in the plan
+               plan[-1]]                                                           # the last build step first
+    verdicts = []
+    for w in choices:
+        chosen = list(data.subgoals)
+        chosen[i] = w
+        verdicts.append(bool(valid_next_steps(data, chosen)[i]))
+    assert verdicts == [True, False, False], list(zip(choices, verdicts))
+    assert valid_next_steps(data, list(data.subgoals)).all()

@@ -20,7 +20,8 @@ from hip_lite.core.cache import ArtifactCache, source_hash
 from hip_lite.core.parallel import chunks, parallel_map
 from hip_lite.core.scales import FRAMES_PER_SUBGOAL
 from hip_lite.envs import get_domain
-from hip_lite.envs.oracle import oracle_episode
+from hip_lite.envs.oracle import accepts_next, oracle_episode, oracle_states
+from hip_lite.envs.robot import actions_from_states
 
 # What an oracle dataset is built by (its cache entries' code version): the simulator's modules and the
 # scene's sizes (core/scene.py), not the per-domain model settings beside them (envs/__init__.py,
@@ -93,6 +94,30 @@ def _oracle_clips(job: tuple[DatasetConfig, list]) -> list[tuple[int, str, list]
                 raise RuntimeError(f"the oracle failed on train task {index} ({goal!r}): a domain bug")
             out.append((index, goal, clips))
     return out
+
+
+def valid_next_steps(data: OracleDataset, chosen: list[str]) -> np.ndarray:
+    """Per row, whether the oracle accepts `chosen[row]` as a valid next step in the row's scene
+    (`oracle.accepts_next`): the row's own subgoal, or another that the oracle can do first and still
+    complete the task. Each task with a row to check is replayed, unrendered, to the row's scene."""
+    config = data.config
+    domain = get_domain(config.env)
+    tasks = domain.sample_tasks(config.split, config.n_tasks, config.seed, purpose="train")
+    valid = np.array([w == truth for w, truth in zip(chosen, data.subgoals)])
+    to_check = {int(data.task_index[i]) for i in np.flatnonzero(~valid)}
+    with domain.make_env() as env:
+        for i in range(len(data)):
+            task_i = int(data.task_index[i])
+            if task_i not in to_check:
+                continue
+            if i == 0 or data.task_index[i - 1] != task_i:
+                env.reset(tasks[task_i])
+            if env.next_subgoal() != data.subgoals[i]:
+                raise RuntimeError(f"replaying task {task_i} did not reach row {i}'s scene: a domain bug")
+            if not valid[i]:
+                valid[i] = accepts_next(env, chosen[i], config.T)
+            env.execute(actions_from_states(oracle_states(env, data.subgoals[i], config.T)), render=False)
+    return valid
 
 
 def candidates_for(domain, goal: str, correct: str, rng: np.random.Generator) -> tuple[list[str], int]:

@@ -73,3 +73,26 @@ def imagined_rollout(env: TabletopEnv, subgoal: str, obs: np.ndarray, T: int) ->
     video = np.stack([obs] + env.execute(actions_from_states(states)))
     env.restore(snap)
     return video
+
+
+def accepts_next(env: TabletopEnv, subgoal: str, T: int) -> bool:
+    """Whether the oracle accepts `subgoal` as a valid next step from the current state: a subgoal of the
+    task's plan whose effect does not hold yet, which the oracle can carry out from here, and after which
+    the oracle still completes the task (painting gray before green does; stacking on a block still on the
+    table does not). The state is restored."""
+    if subgoal not in env.plan() or env.subgoal_done(subgoal):
+        return False
+    snap = env.snapshot()
+    try:
+        env.execute(actions_from_states(oracle_states(env, subgoal, T)), render=False)
+        if not env.subgoal_done(subgoal):
+            return False
+        for _ in range(env.domain.max_subgoals):
+            if env.success() >= 1.0 or (step := env.next_subgoal()) is None:
+                break
+            env.execute(actions_from_states(oracle_states(env, step, T)), render=False)
+        return env.success() >= 1.0
+    except ValueError:        # the oracle has no plan for it (or for a later step) from this scene
+        return False
+    finally:
+        env.restore(snap)

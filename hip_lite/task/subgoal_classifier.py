@@ -24,7 +24,7 @@ from hip_lite.core.training import TrainResult, train_resumable
 from hip_lite.core.weights import fingerprint
 from hip_lite.envs import domain_settings
 from hip_lite.envs.base import words
-from hip_lite.envs.datasets import OracleDataset, load_dataset
+from hip_lite.envs.datasets import OracleDataset, load_dataset, valid_next_steps
 from hip_lite.task.language import LanguageModel
 from hip_lite.task.proposer import LMProposer
 from hip_lite.visual import video_autoencoder
@@ -268,19 +268,27 @@ def evaluate_selection(model: nn.Module, text: TextFeatures, proposer: LMPropose
                        M: int, seed: int = 0, max_failures: int = 4) -> dict:
     """f_phi on held-out rows, two ways: with the dataset's candidates (accuracy) and with the LM's own
     proposals, as HiP runs (accuracy_lm; a row whose correct subgoal was not proposed counts as
-    wrong); plus the LM's coverage and malformed-sample rate, and the first few failures."""
+    wrong); each also counting a choice right when the oracle accepts it as a valid next step
+    (`accuracy_valid`, `accuracy_lm_valid`: another order of the plan, such as painting gray before green;
+    `datasets.valid_next_steps`); plus the LM's coverage and malformed-sample rate, and the first few
+    failures (choices that are not a valid next step)."""
     proposer.samples = proposer.malformed = 0
-    covered, hits, failures = [], [], []
+    covered, chosen_lm = [], []
     for i, (goal, truth) in enumerate(zip(data.goals, data.subgoals)):
         candidates = proposer.propose(goal, M, np.random.default_rng([seed, i]))
         j, _ = choose(model, text, data.frames[i, 0], goal, candidates)
         covered.append(truth in candidates)
-        hits.append(candidates[j] == truth)
-        if not hits[-1] and len(failures) < max_failures:
-            failures.append({"row": i, "chose": candidates[j], "correct": truth})
-    return {"accuracy": accuracy(model, text, data), "accuracy_lm": float(np.mean(hits)),
+        chosen_lm.append(candidates[j])
+    chosen = [data.candidates[i][j] for i, j in enumerate(predict(model, text, data))]
+    hits = np.array([w == truth for w, truth in zip(chosen_lm, data.subgoals)])
+    valid, valid_lm = valid_next_steps(data, chosen), valid_next_steps(data, chosen_lm)
+    failures = [{"row": i, "chose": chosen_lm[i], "correct": data.subgoals[i]}
+                for i in np.flatnonzero(~valid_lm)[:max_failures]]
+    return {"accuracy": float(np.mean([w == t for w, t in zip(chosen, data.subgoals)])),
+            "accuracy_lm": float(hits.mean()), "accuracy_valid": float(valid.mean()),
+            "accuracy_lm_valid": float(valid_lm.mean()), "other_order_lm": int((valid_lm & ~hits).sum()),
             "coverage": float(np.mean(covered)), "malformed_rate": proposer.malformed / max(proposer.samples, 1),
-            "rows": len(data), "failures": failures, "errors": int(len(hits) - sum(hits))}
+            "rows": len(data), "failures": failures, "errors": int((~valid_lm).sum())}
 
 
 

@@ -11,7 +11,7 @@ from hip_lite.core.scales import get_scale
 from hip_lite.core.seeding import set_seed
 from hip_lite.core.training import TrainLog, released_run, train_resumable
 from hip_lite.core.weights import WeightsError, load_weights, save_weights, weights_info
-from hip_lite.planners.evaluation import completion_after, mean_and_stderr, percent_mean_and_stderr
+from hip_lite.planners.evaluation import completion_after, do_nothing_success, mean_and_stderr, percent_mean_and_stderr
 from hip_lite.report import results
 
 
@@ -181,11 +181,17 @@ def test_committed_hip_summary_is_in_percent_beside_the_papers_numbers(monkeypat
                           "hip-no-refinement": {"unseen": [0.1, 0.2, 0.3]}}, "failure_causes": {}}
     monkeypatch.setattr(results, "load_result", lambda name, scale="full":
                         result if name == "hip_kitchen-tasks" and scale == "full" else None)
+    monkeypatch.setattr(results, "load_provenance", lambda name, scale="full":
+                        {"seeds": [0, 1], "tasks": {"seen": 3, "unseen": 3}} if name == "hip_kitchen-tasks" else None)
     rows = results.hip_summary(["paint-block", "kitchen-tasks"])
     assert [(r["env"], r["planner"]) for r in rows] == [("kitchen-tasks", "hip"), ("kitchen-tasks", "hip-no-refinement")]
     assert rows[0]["seen"] == pytest.approx((90.0, 10 / np.sqrt(3))) and rows[0]["unseen"] == (50.0, 0.0)
     assert rows[0]["paper_unseen"] == (83.5, 10.2)
     assert rows[1]["paper_unseen"] is None and "seen" not in rows[1]
+    # kitchen-tasks can start partly done: each row carries the do-nothing floor of the result's own tasks
+    floor = results.do_nothing_floor("kitchen-tasks", "unseen", 3, [0, 1])
+    assert rows[0]["do_nothing_unseen"] == rows[1]["do_nothing_unseen"] == floor and "do_nothing_seen" in rows[0]
+    assert floor == pytest.approx(percent_mean_and_stderr([do_nothing_success("kitchen-tasks", "unseen", 3, seed=s) for s in (0, 1)]))
 
 
 def test_released_weights_of_a_fixed_budget_are_a_finished_run(isolated_outputs, tmp_path):

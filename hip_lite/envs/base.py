@@ -39,6 +39,7 @@ class Domain(abc.ABC):
     num_candidates: int          # M, the number of subgoal candidates the LM proposes
     max_subgoals: int            # episode budget in subgoals
     subgoal_words: tuple[str, ...] = ()   # the subgoal grammar's own words; the rest a subgoal copies from its goal
+    starts_partly_done: bool = False      # success() can be above 0 before the robot moves (a floor to show beside it)
 
     @abc.abstractmethod
     def sample_task(self, rng: np.random.Generator, split: str):

@@ -11,7 +11,8 @@ from typing import Callable
 
 from hip_lite.core.figures import load_provenance, load_result, save_result
 from hip_lite.core.scales import get_scale
-from hip_lite.planners.evaluation import percent_mean_and_stderr
+from hip_lite.envs import get_domain
+from hip_lite.planners.evaluation import do_nothing_success, percent_mean_and_stderr
 from hip_lite.report.paper import PAPER_SECONDS_PER_SUBGOAL, paper_success
 from hip_lite.visual.guidance import BEST_OF_8_SETTING, HIP_SETTING
 
@@ -104,16 +105,28 @@ def visual_planning_summary(env_names, steps: int = 25) -> list[dict]:
     return rows
 
 
+def do_nothing_floor(env: str, split: str, tasks: int, seeds) -> tuple[float, float]:
+    """The success of doing nothing (`evaluation.do_nothing_success`) on `tasks` tasks of `split` per seed, in %
+    as (mean, standard error over seeds): the floor beside a success rate of the same tasks."""
+    return percent_mean_and_stderr([do_nothing_success(env, split, tasks, seed=s) for s in seeds])
+
+
 def hip_summary(env_names) -> list[dict]:
     """Notebook 05's headline at full scale, one row per domain and planner with a committed result
     (`figures/hip_<env>.result.json`): success in % on each split as (mean, standard error over seeds),
-    beside the paper's (None where it reports none)."""
+    beside the paper's (None where it reports none), and, for a domain whose success can hold in part at
+    the start (kitchen-tasks), the do-nothing floor on the result's own seeds and tasks (`do_nothing_<split>`)."""
     rows = []
     for env in env_names:
-        result = load_result(f"hip_{env}", "full")
+        result, provenance = load_result(f"hip_{env}", "full"), load_provenance(f"hip_{env}", "full")
+        floors = {}
         for planner, by_split in (result or {}).get("success", {}).items():
             row = {"env": env, "planner": planner}
             for split, values in by_split.items():
                 row[split], row[f"paper_{split}"] = percent_mean_and_stderr(values), paper_success(planner, env, split)
+                if get_domain(env).starts_partly_done:
+                    if split not in floors:
+                        floors[split] = do_nothing_floor(env, split, provenance["tasks"][split], provenance["seeds"])
+                    row[f"do_nothing_{split}"] = floors[split]
             rows.append(row)
     return rows

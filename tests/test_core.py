@@ -218,3 +218,10 @@ def test_released_weights_of_a_fixed_budget_are_a_finished_run(isolated_outputs,
                  half=False)   # released without its loss curve, as the LM was
     result = run(identity)
     assert result.done and result.from_release and result.log.steps == []
+
+
+def test_the_plan_scrubber_counts_cases_and_frames_from_1_as_its_titles_do():
+    from hip_lite.report.visualize import plan_scrubber
+    videos = np.zeros((3, 16, 48, 64, 3), np.uint8)
+    case, t = plan_scrubber(videos, videos, ["a", "b", "c"]).children[:2]
+    assert (case.min, case.max, t.min, t.max) == (1, 3, 1, 16)

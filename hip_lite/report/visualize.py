@@ -164,18 +164,19 @@ def plan_strips(plans: np.ndarray, truths: np.ndarray, subgoals: list[str], n: i
 
 
 def plan_scrubber(plans: np.ndarray, truths: np.ndarray, subgoals: list[str]):
-    """An ipywidgets scrubber: pick a case and a frame, see the plan's frame beside the oracle's."""
-    def show(case=0, t=0):
+    """An ipywidgets scrubber: pick a case and a frame, see the plan's frame beside the oracle's. Both sliders
+    count from 1, as the titles (and the paper's x_{i,1}, ..., x_{i,T}) do."""
+    def show(case=1, t=1):
         fig, axes = plt.subplots(1, 2, figsize=(6, 2.4))
-        for ax, video, label in zip(axes, (plans[case], truths[case]), ("generated plan", "oracle")):
-            ax.imshow(video[t])
-            ax.set_title(f"{label}, t={t + 1}", fontsize=8)
+        for ax, video, label in zip(axes, (plans[case - 1], truths[case - 1]), ("generated plan", "oracle")):
+            ax.imshow(video[t - 1])
+            ax.set_title(f"{label}, t={t} of {len(video)}", fontsize=8)
             ax.axis("off")
-        fig.suptitle(subgoals[case], fontsize=8)
+        fig.suptitle(f"case {case}: {subgoals[case - 1]}", fontsize=8)
         plt.show()
 
-    return widgets.interactive(show, case=widgets.IntSlider(0, 0, len(plans) - 1),
-                               t=widgets.IntSlider(0, 0, plans.shape[1] - 1))
+    return widgets.interactive(show, case=widgets.IntSlider(1, 1, len(plans)),
+                               t=widgets.IntSlider(1, 1, plans.shape[1]))
 
 
 def grounding_overlays(observations: np.ndarray, maps: np.ndarray, subgoals: list[str], ncols: int = 4):
@@ -221,7 +222,9 @@ def outcome_bars(rows: dict[str, dict], ax=None, title: str | None = None):
 def plan_quality_figure(committed: dict):
     """Notebook 03's committed training curve (`plan_evaluation.snapshot_curve`) against CPU minutes: plan
     success (points kept from an earlier run hollow), FVD-proxy, pick and place error, what the plans did;
-    a dotted line where grounding starts."""
+    in every panel a dotted line where grounding starts and, where the curve joins an earlier run's points
+    to this run's (`results.with_earlier_points`: the two may plan differently, e.g. with other grounding
+    maps), a dash-dotted line where this run's points begin."""
     c, hip = committed["training_curve"], committed["settings"][HIP_SETTING]
     minutes = [p["cpu_minutes"] for p in c]
     fig, (ax0, ax1, ax2, ax3) = plt.subplots(1, 4, figsize=(16, 3))
@@ -253,11 +256,17 @@ def plan_quality_figure(committed: dict):
     else:
         ax3.axis("off")
     grounded = [p["cpu_minutes"] for p in c if p.get("grounded")]
+    this_run = [p["cpu_minutes"] for p in c if "measured_at" not in p] if earlier else []
     for ax in (ax0, ax1, ax2, ax3):
+        if not ax.axison:
+            continue
         if grounded:
             ax.axvline(grounded[0], color="k", ls=":", lw=1)
-    if grounded:
-        ax0.text(grounded[0], 0.95, " grounding on", fontsize=7, va="top")
+            ax.text(grounded[0], 0.97, " grounding on", fontsize=7, va="top", transform=ax.get_xaxis_transform())
+        if this_run:
+            ax.axvline(this_run[0], color="tab:purple", ls="-.", lw=1)
+            ax.text(this_run[0], 0.85, " this run", fontsize=7, va="top", color="tab:purple",
+                    transform=ax.get_xaxis_transform())
     fig.suptitle(f"plan quality vs training time ({committed['cases']} unseen subgoals, full scale)", fontsize=10)
     fig.tight_layout()
     return fig

@@ -90,6 +90,16 @@ def episode_animation(clips, goal: str, zoom: int = 4) -> list[Image.Image]:
     return framed
 
 
+def plans_and_executions(clips, n: int = 8):
+    """For each executed subgoal of a recorded episode, its video plan above the frames the robot then saw."""
+    fig, axes = plt.subplots(2 * len(clips), 1, figsize=(10.4, 1.45 * 2 * len(clips)), squeeze=False)
+    for i, clip in enumerate(clips):
+        frame_strip(clip.video_plan, n, axes[2 * i, 0], title=f'video plan for "{clip.subgoal}"')
+        frame_strip(clip.frames, n, axes[2 * i + 1, 0], title="executed")
+    fig.tight_layout()
+    return fig
+
+
 def image_grid(images, titles=None, ncols: int = 4, scale: float = 2.2):
     """A figure of images in a grid, each with an optional (wrapped) title."""
     nrows = int(np.ceil(len(images) / ncols))

@@ -114,12 +114,12 @@ def image_grid(images, titles=None, ncols: int = 4, scale: float = 2.2):
     return fig
 
 
-def episode_figure(clips, goal: str, frames_per_subgoal: int = 6):
-    """One row per executed subgoal: a strip of its frames, titled with the subgoal."""
+def episode_figure(clips, goal: str, frames_per_subgoal: int = 6, note: str | None = None):
+    """One row per executed subgoal: a strip of its frames, titled with the subgoal; `note` goes under the goal."""
     fig, axes = plt.subplots(len(clips), 1, figsize=(1.35 * frames_per_subgoal, 1.45 * len(clips)), squeeze=False)
     for i, (clip, ax) in enumerate(zip(clips, axes[:, 0])):
         frame_strip(clip.frames, frames_per_subgoal, ax=ax, title=f"subgoal {i + 1}: {clip.subgoal}")
-    fig.suptitle(f"goal: {goal}", fontsize=9)
+    fig.suptitle(f"goal: {goal}" + (f"\n{note}" if note else ""), fontsize=9)
     fig.tight_layout()
     return fig
 

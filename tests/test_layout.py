@@ -65,3 +65,13 @@ def test_only_the_video_model_flushes_denormal_floats():
                             ("hip_lite.action.inverse_dynamics", False), ("hip_lite.visual.noise_model", True)]:
         out = subprocess.run([sys.executable, "-c", probe, module], capture_output=True, text=True, check=True)
         assert out.stdout.strip() == str(flushes), module
+
+
+def test_notebooks_name_the_installed_kernel_as_jupyter_does():
+    """A notebook whose kernelspec differs from the installed kernel's (its display name) opens as modified
+    in JupyterLab, and autosave then rewrites the committed file."""
+    import json
+    from ipykernel.kernelspec import KERNEL_NAME, get_kernel_dict
+    expected = {"name": KERNEL_NAME, "display_name": get_kernel_dict()["display_name"], "language": "python"}
+    for path in sorted((REPO_ROOT / "notebooks").glob("*.ipynb")):
+        assert json.loads(path.read_text())["metadata"]["kernelspec"] == expected, path.name

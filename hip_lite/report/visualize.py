@@ -90,6 +90,16 @@ def episode_animation(clips, goal: str, zoom: int = 4) -> list[Image.Image]:
     return framed
 
 
+def plans_and_executions(clips, n: int = 8):
+    """For each executed subgoal of a recorded episode, its video plan above the frames the robot then saw."""
+    fig, axes = plt.subplots(2 * len(clips), 1, figsize=(10.4, 1.45 * 2 * len(clips)), squeeze=False)
+    for i, clip in enumerate(clips):
+        frame_strip(clip.video_plan, n, axes[2 * i, 0], title=f'video plan for "{clip.subgoal}"')
+        frame_strip(clip.frames, n, axes[2 * i + 1, 0], title="executed")
+    fig.tight_layout()
+    return fig
+
+
 def image_grid(images, titles=None, ncols: int = 4, scale: float = 2.2):
     """A figure of images in a grid, each with an optional (wrapped) title."""
     nrows = int(np.ceil(len(images) / ncols))
@@ -104,12 +114,12 @@ def image_grid(images, titles=None, ncols: int = 4, scale: float = 2.2):
     return fig
 
 
-def episode_figure(clips, goal: str, frames_per_subgoal: int = 6):
-    """One row per executed subgoal: a strip of its frames, titled with the subgoal."""
+def episode_figure(clips, goal: str, frames_per_subgoal: int = 6, note: str | None = None):
+    """One row per executed subgoal: a strip of its frames, titled with the subgoal; `note` goes under the goal."""
     fig, axes = plt.subplots(len(clips), 1, figsize=(1.35 * frames_per_subgoal, 1.45 * len(clips)), squeeze=False)
     for i, (clip, ax) in enumerate(zip(clips, axes[:, 0])):
         frame_strip(clip.frames, frames_per_subgoal, ax=ax, title=f"subgoal {i + 1}: {clip.subgoal}")
-    fig.suptitle(f"goal: {goal}", fontsize=9)
+    fig.suptitle(f"goal: {goal}" + (f"\n{note}" if note else ""), fontsize=9)
     fig.tight_layout()
     return fig
 
@@ -164,18 +174,19 @@ def plan_strips(plans: np.ndarray, truths: np.ndarray, subgoals: list[str], n: i
 
 
 def plan_scrubber(plans: np.ndarray, truths: np.ndarray, subgoals: list[str]):
-    """An ipywidgets scrubber: pick a case and a frame, see the plan's frame beside the oracle's."""
-    def show(case=0, t=0):
+    """An ipywidgets scrubber: pick a case and a frame, see the plan's frame beside the oracle's. Both sliders
+    count from 1, as the titles (and the paper's x_{i,1}, ..., x_{i,T}) do."""
+    def show(case=1, t=1):
         fig, axes = plt.subplots(1, 2, figsize=(6, 2.4))
-        for ax, video, label in zip(axes, (plans[case], truths[case]), ("generated plan", "oracle")):
-            ax.imshow(video[t])
-            ax.set_title(f"{label}, t={t + 1}", fontsize=8)
+        for ax, video, label in zip(axes, (plans[case - 1], truths[case - 1]), ("generated plan", "oracle")):
+            ax.imshow(video[t - 1])
+            ax.set_title(f"{label}, t={t} of {len(video)}", fontsize=8)
             ax.axis("off")
-        fig.suptitle(subgoals[case], fontsize=8)
+        fig.suptitle(f"case {case}: {subgoals[case - 1]}", fontsize=8)
         plt.show()
 
-    return widgets.interactive(show, case=widgets.IntSlider(0, 0, len(plans) - 1),
-                               t=widgets.IntSlider(0, 0, plans.shape[1] - 1))
+    return widgets.interactive(show, case=widgets.IntSlider(1, 1, len(plans)),
+                               t=widgets.IntSlider(1, 1, plans.shape[1]))
 
 
 def grounding_overlays(observations: np.ndarray, maps: np.ndarray, subgoals: list[str], ncols: int = 4):
@@ -221,7 +232,9 @@ def outcome_bars(rows: dict[str, dict], ax=None, title: str | None = None):
 def plan_quality_figure(committed: dict):
     """Notebook 03's committed training curve (`plan_evaluation.snapshot_curve`) against CPU minutes: plan
     success (points kept from an earlier run hollow), FVD-proxy, pick and place error, what the plans did;
-    a dotted line where grounding starts."""
+    in every panel a dotted line where grounding starts and, where the curve joins an earlier run's points
+    to this run's (`results.with_earlier_points`: the two may plan differently, e.g. with other grounding
+    maps), a dash-dotted line where this run's points begin."""
     c, hip = committed["training_curve"], committed["settings"][HIP_SETTING]
     minutes = [p["cpu_minutes"] for p in c]
     fig, (ax0, ax1, ax2, ax3) = plt.subplots(1, 4, figsize=(16, 3))
@@ -253,11 +266,17 @@ def plan_quality_figure(committed: dict):
     else:
         ax3.axis("off")
     grounded = [p["cpu_minutes"] for p in c if p.get("grounded")]
+    this_run = [p["cpu_minutes"] for p in c if "measured_at" not in p] if earlier else []
     for ax in (ax0, ax1, ax2, ax3):
+        if not ax.axison:
+            continue
         if grounded:
             ax.axvline(grounded[0], color="k", ls=":", lw=1)
-    if grounded:
-        ax0.text(grounded[0], 0.95, " grounding on", fontsize=7, va="top")
+            ax.text(grounded[0], 0.97, " grounding on", fontsize=7, va="top", transform=ax.get_xaxis_transform())
+        if this_run:
+            ax.axvline(this_run[0], color="tab:purple", ls="-.", lw=1)
+            ax.text(this_run[0], 0.85, " this run", fontsize=7, va="top", color="tab:purple",
+                    transform=ax.get_xaxis_transform())
     fig.suptitle(f"plan quality vs training time ({committed['cases']} unseen subgoals, full scale)", fontsize=10)
     fig.tight_layout()
     return fig

@@ -99,3 +99,21 @@ def test_a_calibrated_model_starts_from_the_legacy_release_and_trains_its_budget
     result = train_resumable("toy", {"env": "paint-block"}, "toy-1", model, loss, 5, 0.1,
                              cache=ArtifactCache(tmp_path), warm_start=lambda: (start, type(log)(start_only=True)))
     assert result.done and not result.from_release and result.log.steps_done == 5   # trained, not taken as finished
+
+
+def test_the_ladder_keeps_its_rungs_in_ladder_order_and_sums_what_they_cost(tmp_path, monkeypatch):
+    from hip_lite.core import figures
+    from hip_lite.report import ladder
+
+    monkeypatch.setattr(figures, "figures_dir", lambda scale: tmp_path)
+    row = lambda name, plan, hip: {"name": name, "change": "-", "plan_success": plan, "seeds": [0, 1], "loop_tasks": 50,
+                                   "loop": {"hip": {"success": [hip, hip + 0.02]}, "hip-oracle-subgoals": {"success": [0.1, 0.1]}},
+                                   "training_minutes": {"a": 10.0, "b": None, "c": 2.5}}
+    ladder.record("paint-block", row("compliant cup", 0.62, 0.02))
+    ladder.record("paint-block", row("released", 0.58, 0.0))      # measured later, listed first
+    rungs = ladder.committed_rungs("paint-block")
+    assert [r["name"] for r in rungs] == ["released", "compliant cup"]
+    summary = ladder.rung_summary(rungs[1])
+    assert summary["plan_success"] == 62 and abs(summary["hip"] - 3.0) < 1e-9 and summary["training_minutes"] == 12.5
+    assert ladder.committed_rungs("object-arrange") == []
+    assert len(ladder.ladder_figure({"paint-block": rungs}).axes) == 1

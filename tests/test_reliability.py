@@ -136,9 +136,16 @@ def _interrupt_when(proc, chunks, ready, sig=signal.SIGINT, group=False, limit=H
     return b"".join(chunks).decode()
 
 
+def _as_from_a_terminal():
+    """A command started from a terminal handles Ctrl-C; one started by a background job inherits SIGINT
+    ignored (and so ignores it by design), which is not what these tests are about."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _popen(tmp_path, *args, **env):
     proc = subprocess.Popen([sys.executable, "-m", "hip_lite", *args], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, cwd=REPO_ROOT, env=cli_env(tmp_path, **env), start_new_session=True)
+                            stderr=subprocess.PIPE, cwd=REPO_ROOT, env=cli_env(tmp_path, **env), start_new_session=True,
+                            preexec_fn=_as_from_a_terminal)
     chunks = []
     threading.Thread(target=_read_into, args=(proc.stderr, chunks), daemon=True).start()
     return proc, chunks
@@ -166,7 +173,15 @@ def test_sigterm_during_train_also_checkpoints(tmp_path):
     assert proc.returncode == 128 + signal.SIGTERM and "saved a checkpoint" in one_line(stderr)
 
 
-def test_interrupted_training_resumes_bit_identically(tmp_path):
+@pytest.fixture
+def ctrl_c_handled():
+    """SIGINT handled as in a terminal, also where the tests run from a background job (which ignores it)."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
+def test_interrupted_training_resumes_bit_identically(tmp_path, ctrl_c_handled):
     whole = _tiny_run(ArtifactCache(tmp_path / "a"))
     cache = ArtifactCache(tmp_path / "b")
     with pytest.raises(TrainingInterrupted, match="stopped at step 8 of 30"):

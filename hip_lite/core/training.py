@@ -139,9 +139,14 @@ def legacy_start(weights: str, identity: Any) -> tuple[dict, TrainLog] | None:
     model, as initial weights with an empty log (it then trains its whole budget); None elsewhere."""
     if scene_tag(identity) is None or any(k in identity for k in READS_OTHER_MODELS):
         return None   # a model that reads another's outputs would start from weights fitted to the legacy one's
-    with legacy_scene():
-        state = load_if_released(weights, None)   # corrupt ones raise
+    state = legacy_release(weights)
     return None if state is None else (state, TrainLog(start_only=True))
+
+
+def legacy_release(weights: str) -> dict | None:
+    """The legacy scene's release `weights` (whatever its config), None where there is none; corrupt ones raise."""
+    with legacy_scene():
+        return load_if_released(weights, None)
 
 
 def lr_at(step: int, steps: int, lr: float, warmup: int = 100, decay: bool = True) -> float:

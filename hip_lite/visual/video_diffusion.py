@@ -16,8 +16,8 @@ import torch
 from hip_lite.core.cache import ArtifactCache
 from hip_lite.core.release import TrainedModel
 from hip_lite.core.scales import get_scale
-from hip_lite.core.scene import legacy_scene, scene_tag
-from hip_lite.core.training import TrainLog, TrainResult, train_resumable
+from hip_lite.core.scene import scene_tag
+from hip_lite.core.training import TrainLog, TrainResult, legacy_release, train_resumable
 from hip_lite.core.weights import WeightsError, load_if_released
 from hip_lite.visual.grounding import dataset_cells, pretrain
 from hip_lite.visual.noise_model import (CODE_VERSION, DiffusionConfig, SubgoalTokens, TextEncoder, VideoDiffusion,
@@ -92,9 +92,7 @@ def _from_legacy_scene(cfg: DiffusionConfig) -> tuple[dict, TrainLog] | None:
     look alike in both scenes; the data's standardisation is reset from the new latents (`make_loss`)."""
     if scene_tag({"env": cfg.env}) is None:
         return None
-    with legacy_scene():
-        state = load_if_released(MODEL.weights_name(cfg.env), None)   # corrupt ones raise
-    if state is None:
+    if (state := legacy_release(MODEL.weights_name(cfg.env))) is None:
         return None
     state["ema_updates"] = torch.zeros((), dtype=torch.long)   # steps count from this start
     return {**state, **net_from_ema(state)}, TrainLog()

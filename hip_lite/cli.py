@@ -32,32 +32,47 @@ class _Parser(argparse.ArgumentParser):
         raise ValueError(message)
 
 
-def _build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="python -m hip_lite", description=__doc__.splitlines()[0])
+def _valid_names() -> dict[str, str]:
+    """The valid values of each option, for --help (imported only then: the registries import torch)."""
+    from hip_lite.core.scales import SCALES
+    from hip_lite.envs import DOMAINS, SPLITS
+    from hip_lite.models import TRAINABLE
+    from hip_lite.planners import PLANNERS
+
+    return {k: ", ".join(v) for k, v in dict(envs=DOMAINS, planners=PLANNERS, splits=SPLITS, scales=SCALES,
+                                               models=TRAINABLE).items()}
+
+
+def _build_parser(names: dict[str, str] | None = None) -> argparse.ArgumentParser:
+    """The parser; with `names` (from `_valid_names`), each option's help lists its valid values."""
+    n = names or dict.fromkeys(["envs", "planners", "splits", "scales", "models"], "see --help")
+    epilog = "\n".join(f"{k}: {v}" for k, v in names.items()) if names else None
+    parser = _Parser(prog="python -m hip_lite", description=__doc__.splitlines()[0], epilog=epilog,
+                     formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     rep = sub.add_parser("reproduce", help="run the notebooks in order with papermill")
-    rep.add_argument("--scale", default="ci")
+    rep.add_argument("--scale", default="ci", help=f"default: ci; one of {n['scales']}")
     rep.add_argument("--only", nargs="+", metavar="NN", help="notebook number prefixes, e.g. 00 03")
     rep.add_argument("--out", help="folder for executed notebooks (default runs/<scale>/notebooks)")
     rep.add_argument("--force", action="store_true", help="rerun notebooks that are up to date")
     rep.add_argument("--env", nargs="+", metavar="ENV",
-                     help="at full scale, the domains that per-domain notebooks (03, 05) run for (default: all)")
+                     help=f"at full scale, the domains that per-domain notebooks (03, 05) run for (default: all of {n['envs']})")
 
     ev = sub.add_parser("evaluate", help="closed-loop evaluation in the simulator")
-    ev.add_argument("--env", required=True)
-    ev.add_argument("--planner", required=True)
-    ev.add_argument("--split", default="unseen")
+    ev.add_argument("--env", required=True, help=f"one of {n['envs']}")
+    ev.add_argument("--planner", required=True, help=f"one of {n['planners']}")
+    ev.add_argument("--split", default="unseen", help=f"default: unseen; one of {n['splits']}")
     ev.add_argument("--tasks", type=int, help="tasks to evaluate (default: the scale's eval_tasks)")
-    ev.add_argument("--seed", type=int, default=0)
-    ev.add_argument("--scale", default="ci")
-    ev.add_argument("--workers", type=int, default=1)
+    ev.add_argument("--seed", type=int, default=0, help="which tasks are drawn; default 0")
+    ev.add_argument("--scale", default="ci", help=f"default: ci; one of {n['scales']}")
+    ev.add_argument("--workers", type=int, default=1, help="processes running episodes; default 1")
     ev.add_argument("--json", action="store_true", help="print one JSON object")
 
     tr = sub.add_parser("train", help="train one model resumably into the artifact cache")
-    tr.add_argument("model", help="e.g. inverse-dynamics-resnet, inverse-dynamics-vit")
-    tr.add_argument("--env", required=True)
-    tr.add_argument("--scale", default="full")
+    tr.add_argument("model", help=f"one of {n['models']}")
+    tr.add_argument("--env", required=True, help=f"one of {n['envs']}")
+    tr.add_argument("--scale", default="full", help=f"default: full; one of {n['scales']}")
     tr.add_argument("--minutes", type=float, help="stop (with a checkpoint) after this long; rerun to continue")
     tr.add_argument("--workers", type=int, default=2, help="processes for dataset generation")
     tr.add_argument("--release", action="store_true", help="when done at full scale, write hip_lite/weights/")
@@ -65,10 +80,12 @@ def _build_parser() -> argparse.ArgumentParser:
                     help="do not start from the released weights (e.g. corrupt ones): train from scratch")
 
     demo = sub.add_parser("demo", help="plan and execute one task, write an animation")
-    demo.add_argument("--env", required=True)
-    demo.add_argument("--planner", default="hip", help="default: hip (Algorithm 1 with the released models)")
-    demo.add_argument("--goal", help="goal text (default: a random unseen task)")
-    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--env", required=True, help=f"one of {n['envs']}")
+    demo.add_argument("--planner", default="hip",
+                      help=f"default: hip (Algorithm 1 with the released models); one of {n['planners']}")
+    demo.add_argument("--goal", help="goal text (default: the unseen task that --seed draws, the same one for the "
+                                       "same seed)")
+    demo.add_argument("--seed", type=int, default=0, help="the layout (and, without --goal, the task); default 0")
     demo.add_argument("--out", help="GIF path (default: runs/demo.gif)")
     return parser
 
@@ -80,12 +97,14 @@ def _evaluate(args) -> None:
     _require(tasks >= 1, "--tasks must be at least 1")
     _require(args.seed >= 0, "--seed must be non-negative")
     _require(args.workers >= 1, "--workers must be at least 1")
-    report = evaluate(args.env, args.planner, args.split, tasks, args.seed, args.scale, args.workers)
+    report = evaluate(args.env, args.planner, args.split, tasks, args.seed, args.scale, args.workers, progress=True)
     if args.json:
         print(json.dumps(report))
         return
     print(f"{report['planner']} on {report['env']} ({report['split']}, {report['tasks']} tasks, seed "
-          f"{report['seed']}): success rate {report['success_rate']:.3f}")
+          f"{report['seed']}): success rate {report['success_rate']:.3f}, progress rate {report['progress_rate']:.3f} "
+          f"(the oracle's subgoals reached), subgoals completed {report['subgoals_completed']} of "
+          f"{report['subgoals_attempted']} attempted")
     for name, t in report["timing"].items():
         print(f"  {name:<20} {t['mean_s']:.4f} s per call, {t['calls']} calls")
 
@@ -115,25 +134,17 @@ def _train(args) -> None:
 
 
 def _demo(args) -> None:
-    from hip_lite.envs import get_domain   # lazy: fast start
-    from hip_lite.planners import make_planner   # lazy: fast start
-    from hip_lite.planners.episodes import run_episode   # lazy: fast start
-    from hip_lite.report.visualize import episode_animation, write_gif   # lazy: fast start
+    from hip_lite import api   # lazy: fast start
 
     _require(args.seed >= 0, "--seed must be non-negative")
     _require(args.goal is None or args.goal.strip() != "",
-             "--goal is empty; give a goal text, or leave --goal out for a random unseen task")
+             "--goal is empty; give a goal text, or leave --goal out for the unseen task --seed draws")
     out = args.out or os.path.join(os.environ.get(RUNS_ENV_VAR, "runs"), "demo.gif")
     _check_gif_path(out)
-    domain = get_domain(args.env)
-    planner = make_planner(args.planner, args.env)
-    task = domain.task_from_goal(args.goal, args.seed) if args.goal is not None else \
-        domain.sample_tasks("unseen", 1, args.seed)[0]
-    with domain.make_env() as env:
-        result = run_episode(domain, env, planner, task, record=True)
-    path = write_gif(episode_animation(result.clips, result.goal), out)
-    print(f"goal: {result.goal}\nplanner: {args.planner}\nsubgoals: {len(result.subgoals)}, "
-          f"success: {result.success:.2f}\nwrote {path}")
+    episode = api.load(args.env, args.planner).run(args.goal, args.seed)
+    path = episode.save_gif(out)
+    print(f"goal: {episode.goal}\nplanner: {args.planner}\nsubgoals: {len(episode.subgoals)}, "
+          f"success: {episode.success:.2f}\nwrote {path}")
 
 
 def _check_gif_path(out: str) -> None:
@@ -164,7 +175,13 @@ def main(argv: list[str] | None = None) -> int:
     if argv is None and signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:   # the real command line
         signal.signal(signal.SIGTERM, _on_sigterm)
     try:
-        args = _build_parser().parse_args(argv)
+        argv = sys.argv[1:] if argv is None else argv
+        wants_help = not argv or "-h" in argv or "--help" in argv
+        parser = _build_parser(_valid_names() if wants_help else None)
+        if not argv:   # no command: the usage and the commands, not only "arguments are required"
+            parser.print_help()
+            return 2
+        args = parser.parse_args(argv)
         if args.command == "reproduce":
             from hip_lite.report.notebook_runner import reproduce   # lazy: fast start
 

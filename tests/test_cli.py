@@ -89,3 +89,33 @@ def test_per_domain_notebooks_run_once_per_domain_at_full_scale():
         assert notebook_runs(book, "ci") == [(book.name, {"scale": "ci"})]   # ci keeps the defaults
     others = [b for b in list_notebooks() if b.stem not in PER_DOMAIN]
     assert others and all(notebook_runs(b, "full") == [(b.name, {"scale": "full"})] for b in others)
+
+
+def test_help_lists_the_valid_names():
+    out = run_cli("--help")
+    assert out.returncode == 0
+    for name in ("kitchen-tasks", "hip-oracle-subgoals", "unseen", "full", "video-diffusion"):
+        assert name in out.stdout, name
+    assert "kitchen-tasks" in run_cli("evaluate", "--help").stdout
+
+
+def test_no_arguments_prints_the_usage():
+    out = run_cli()
+    assert out.returncode == 2 and "usage: python -m hip_lite" in out.stdout and "evaluate" in out.stdout
+
+
+def test_plain_evaluate_reports_progress_like_the_json():
+    out = run_cli("evaluate", "--env", "paint-block", "--planner", "oracle", "--tasks", "2")
+    assert out.returncode == 0, out.stderr
+    assert "success rate 1.000, progress rate 1.000" in out.stdout and "subgoals completed" in out.stdout
+    assert "2/2" in out.stderr   # the episode bar
+
+
+@pytest.mark.slow
+def test_the_readme_api_snippet_runs(tmp_path):
+    """In its own process: the video model switches the process to flushing denormals (see test_layout)."""
+    readme = (REPO_ROOT / "README.md").read_text()
+    snippet = readme.split("## What to run first", 1)[1].split("```python", 1)[1].split("```", 1)[0]
+    out = subprocess.run([sys.executable, "-c", snippet], capture_output=True, text=True, cwd=tmp_path, timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert re.match(r"[01]\.\d+ \['", out.stdout) and (tmp_path / "hip.gif").read_bytes()[:6] == b"GIF89a"

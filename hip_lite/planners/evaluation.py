@@ -2,8 +2,9 @@
 from __future__ import annotations
 
 import numpy as np
+from tqdm.auto import tqdm
 
-from hip_lite.core.parallel import chunks, parallel_map
+from hip_lite.core.parallel import chunks, parallel_map, progress_enabled
 from hip_lite.core.scales import get_scale
 from hip_lite.core.timing import Timer
 from hip_lite.envs import check_split, get_domain
@@ -15,20 +16,21 @@ MAX_TASKS = 10_000
 
 
 def _evaluate_chunk(job) -> list[dict]:
-    env_name, planner_name, scale, indexed_tasks = job
+    env_name, planner_name, scale, indexed_tasks, desc = job
     domain = get_domain(env_name)
     planner = make_planner(planner_name, env_name)
     rows = []
     with domain.make_env() as env:
-        for index, task in indexed_tasks:
+        for index, task in tqdm(indexed_tasks, desc=desc, disable=not desc, unit="episode"):
             result = run_episode(domain, env, planner, task)
             rows.append({"task": index, **result.as_dict(), "_timer": result.timer})
     return rows
 
 
 def evaluate(env: str, planner: str, split: str, tasks: int, seed: int = 0, scale: str = "ci",
-             workers: int = 1) -> dict:
-    """Evaluate `planner` on `tasks` tasks of `split`; returns the JSON-ready report."""
+             workers: int = 1, progress: bool = False) -> dict:
+    """Evaluate `planner` on `tasks` tasks of `split`; returns the JSON-ready report. With `progress`, a bar
+    on stderr counts episodes (one process) or the workers' shares of them."""
     domain = get_domain(env)
     check_split(split)
     if tasks > MAX_TASKS:
@@ -37,8 +39,9 @@ def evaluate(env: str, planner: str, split: str, tasks: int, seed: int = 0, scal
     make_planner(planner, env)  # fail fast on an unknown planner or missing weights
     get_scale(scale)
     indexed = list(enumerate(domain.sample_tasks(split, tasks, seed)))
-    jobs = [(env, planner, scale, chunk) for chunk in chunks(indexed, max(1, workers))]
-    rows = [r for rs in parallel_map(_evaluate_chunk, jobs, workers) for r in rs]
+    desc = f"{planner} on {env}" if progress and progress_enabled() else ""
+    jobs = [(env, planner, scale, chunk, desc if workers <= 1 else "") for chunk in chunks(indexed, max(1, workers))]
+    rows = [r for rs in parallel_map(_evaluate_chunk, jobs, workers, desc if workers > 1 else "") for r in rs]
     timer = Timer()
     for row in rows:
         timer.merge(row.pop("_timer"))

@@ -76,7 +76,8 @@ def closed_loop(env: str, tasks: int, seeds, workers: int = 1) -> dict:
     """Success, progress and `completion_after` of each of `LOOP_PLANNERS` on unseen tasks, per seed."""
     out = {}
     for planner in LOOP_PLANNERS:
-        reports = [evaluate(env, planner, "unseen", tasks, seed=s, scale="full", workers=workers) for s in seeds]
+        reports = [evaluate(env, planner, "unseen", tasks, seed=s, scale="full", workers=workers, progress=True)
+                   for s in seeds]
         out[planner] = {"success": [r["success_rate"] for r in reports], "progress": [r["progress_rate"] for r in reports],
                         "completion_after": completion_after(reports)}
     return out

@@ -14,6 +14,7 @@ from jupyter_client.manager import AsyncKernelManager
 from hip_lite import PACKAGE_DIR, REPO_ROOT
 from hip_lite.core.cache import atomic_write_bytes
 from hip_lite.core.figures import runs_dir
+from hip_lite.core.parallel import progress_enabled
 from hip_lite.core.scales import get_scale
 from hip_lite.envs import DOMAINS, get_domain
 
@@ -62,36 +63,58 @@ def reproduce(scale: str = "ci", only: list[str] | None = None, out: str | Path 
     notebooks = list_notebooks(only)   # before making `out`: a bad --only leaves nothing behind
     out = Path(out) if out else runs_dir(scale) / "notebooks"
     out.mkdir(parents=True, exist_ok=True)
-    stamp_path = out / ".stamps.json"
+    stamp_path, times_path = out / ".stamps.json", out / ".seconds.json"
     stamps = json.loads(stamp_path.read_text()) if stamp_path.exists() else {}
-    report = []
-    for notebook in notebooks:
-        for name, parameters in notebook_runs(notebook, scale, envs):
-            try:
-                report.append(_run_once(papermill, notebook, out / name, parameters, stamps, force))
-            finally:   # also after a failure, which drops that notebook's stamp
-                atomic_write_bytes(stamp_path, json.dumps(stamps, indent=1).encode())
+    seconds = json.loads(times_path.read_text()) if times_path.exists() else {}
+    runs = [(notebook, name, parameters) for notebook in notebooks
+            for name, parameters in notebook_runs(notebook, scale, envs)]
+    report, start = [], time.time()
+    for k, (notebook, name, parameters) in enumerate(runs):
+        print(f"[{k + 1}/{len(runs)}] ", end="")
+        try:
+            report.append(_run_once(papermill, notebook, out / name, parameters, stamps, force, seconds))
+        finally:   # also after a failure, which drops that notebook's stamp
+            atomic_write_bytes(stamp_path, json.dumps(stamps, indent=1).encode())
+            atomic_write_bytes(times_path, json.dumps(seconds, indent=1).encode())
+        print(_time_left(time.time() - start, runs[k + 1:], stamps, seconds, force))
     return report
 
 
-def _run_once(papermill, notebook: Path, target: Path, parameters: dict, stamps: dict, force: bool) -> dict:
-    """Run `notebook` with `parameters` into `target` unless an up-to-date copy is there."""
+def _time_left(elapsed: float, rest: list[tuple], stamps: dict, seconds: dict, force: bool) -> str:
+    """Elapsed time, and the time of the `rest` of the runs estimated from their last runs in this folder."""
+    todo = [name for notebook, name, parameters in rest   # up-to-date ones will be skipped
+            if force or stamps.get(name) != _fingerprint(notebook, parameters)]
+    line = f"    elapsed {elapsed / 60:.1f} min"
+    if not todo:
+        return line
+    known = [seconds[n] for n in todo if n in seconds]
+    if not known:
+        return f"{line}; {len(todo)} to run, not timed here before (README's 'How long it takes' has measured times)"
+    guess = sum(known) / 60
+    return (f"{line}; {len(todo)} to run, about {guess:.0f} min more by their last runs here"
+            + (f" ({len(todo) - len(known)} of them not timed here before)" if len(known) < len(todo) else ""))
+
+
+def _run_once(papermill, notebook: Path, target: Path, parameters: dict, stamps: dict, force: bool,
+              seconds: dict) -> dict:
+    """Run `notebook` with `parameters` into `target` unless an up-to-date copy is there; record its time
+    in `seconds`."""
     label = target.stem
     fingerprint = _fingerprint(notebook, parameters)
     if not force and target.exists() and stamps.get(target.name) == fingerprint:
         print(f"{label}: up to date, skipped")
         return {"notebook": label, "status": "skipped"}
-    print(f"{label}: running with {parameters} ...", flush=True)
+    print(f"{label}: running with {parameters} (a bar counts its cells) ...", flush=True)
     start = time.time()
     try:
         _execute_into(papermill, notebook, target, parameters)
     except Exception:
         stamps.pop(target.name, None)   # a failed run's notebook is at `target`, not up to date
         raise
-    seconds = time.time() - start
-    print(f"{label}: done in {seconds:.0f} s -> {target}")
-    stamps[target.name] = fingerprint
-    return {"notebook": label, "status": "ran", "seconds": round(seconds, 1)}
+    took = time.time() - start
+    print(f"{label}: done in {took:.0f} s -> {target}")
+    stamps[target.name], seconds[target.name] = fingerprint, round(took, 1)
+    return {"notebook": label, "status": "ran", "seconds": round(took, 1)}
 
 
 def _execute_into(papermill, notebook: Path, target: Path, parameters: dict) -> None:
@@ -101,7 +124,7 @@ def _execute_into(papermill, notebook: Path, target: Path, parameters: dict) -> 
     manager = type("KernelManager", (_KernelLogManager,), {"log_path": target.with_name(f".{target.stem}.kernel.log")})
     try:
         papermill.execute_notebook(str(notebook), str(partial), parameters=parameters, cwd=str(NOTEBOOK_DIR),
-                                   kernel_name="python3", progress_bar=False, kernel_manager_class=manager)
+                                   kernel_name="python3", progress_bar=progress_enabled(), kernel_manager_class=manager)
     except KeyboardInterrupt:
         partial.unlink(missing_ok=True)   # the previous complete copy, if any, stays, with its stamp
         raise

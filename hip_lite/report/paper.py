@@ -10,6 +10,8 @@ from hip_lite.envs import domain_settings
 from hip_lite.envs.settings import PaperNumber
 
 PAPER_SECONDS_PER_SUBGOAL = 7.32   # sampling one video plan, on the paper's GPU (its runtime table)
+# How often a chooser picks the right one of M = 6 LM candidates on paint-block (appendix E.1), in %
+PAPER_SUBGOAL_CHOICE = {"f_phi": (98.2, 1.5), "diffusion ELBO": (54.3, 7.2)}
 
 
 def paper_success(planner: str, env: str, split: str) -> PaperNumber | None:

@@ -10,7 +10,7 @@ from hip_lite.core.weights import WeightsError
 from hip_lite.envs import SETTINGS, get_domain
 from hip_lite.report import results
 from hip_lite.task import language
-from hip_lite.task.video_likelihood import elbo_choice
+from hip_lite.task.video_likelihood import elbo_choice, elbo_choice_generated
 from hip_lite.visual import diffusion, video_diffusion
 from hip_lite.visual import plan_evaluation as pe
 from hip_lite.visual import trajectory_classifier as tc
@@ -266,6 +266,10 @@ def test_elbo_choice_does_not_depend_on_the_candidates_order():
     assert [c[i] for c, i in zip(candidates, chosen)] == [c[::-1][i] for c, i in zip(candidates, flipped)]
     same = elbo_choice(planner, videos[:1], [[candidates[0][0]] * 3], draws=4)
     assert same.tolist() == [0]   # equal texts tie; the first wins
+    observations = np.stack([c.observation for c in cases])
+    generated = elbo_choice_generated(planner, observations, candidates, draws=2, seed=3, steps=4)
+    assert all(0 <= i < len(c) for c, i in zip(candidates, generated))
+    assert np.array_equal(generated, elbo_choice_generated(planner, observations, candidates, draws=2, seed=3, steps=4))
 
 
 def test_a_full_scale_notebook_refuses_a_part_trained_video_model(monkeypatch):

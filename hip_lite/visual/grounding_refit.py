@@ -23,12 +23,13 @@ import torch
 from hip_lite.core.cache import ArtifactCache, source_hash
 from hip_lite.core.release import TrainedModel
 from hip_lite.core.scales import get_scale
+from hip_lite.core.text import SubgoalTokens, TextEncoder
 from hip_lite.core.training import TrainLog, TrainResult
 from hip_lite.core.weights import WeightsError, fingerprint
 from hip_lite.envs import domain_settings
 from hip_lite.envs.datasets import load_dataset
 from hip_lite.visual.grounding import PixelGroundingHead, cell_accuracy, dataset_cells, fit_early_stopped, frame_pixels
-from hip_lite.visual.noise_model import SubgoalTokens, TextEncoder, diffusion_config
+from hip_lite.visual.noise_model import diffusion_config
 
 OTHER_REFIT_TASKS = 3000   # extra seen tasks at full scale for a domain whose planner keeps its own head
 EXTRA_SEED, VALIDATION_SEED = 1, 5   # the video model trained on seed 0's tasks

@@ -19,7 +19,6 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import asdict, dataclass, replace
-from typing import Protocol
 
 import numpy as np
 import torch
@@ -27,6 +26,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from hip_lite.core.scales import get_scale
+from hip_lite.core.text import TEXT_TOKENS, TextEncoder
 from hip_lite.core.weights import fingerprint
 from hip_lite.envs import domain_settings
 from hip_lite.visual import diffusion
@@ -40,7 +40,6 @@ from hip_lite.visual.video_autoencoder import TriplaneAutoencoder
 torch.set_flush_denormal(True)
 
 CODE_VERSION = "video-diffusion-1"   # of what its training writes to the cache: runs, checkpoints, snapshots
-TEXT_TOKENS = 12
 
 
 @dataclass(frozen=True)
@@ -253,31 +252,6 @@ class VideoDiffusion(nn.Module):
             eps = diffusion.eps_from_v(torch.cat([z_k, z_k]), torch.cat([k, k]), v)
             return eps[:B], eps[B:]
         return denoise
-
-
-# --- text ------------------------------------------------------------------------------------------
-class TextEncoder(Protocol):
-    """The frozen text encoder the video model reads: the paper's Flan-T5, here the task level's LM."""
-    cfg: object            # its `dim` is the width of the word states
-
-    def encode_tokens(self, texts: list[str], length: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """Per-word states (N, length, dim) and their valid mask (N, length)."""
-
-
-class SubgoalTokens:
-    """Frozen per-word LM states of each distinct subgoal, computed once and looked up by string."""
-
-    def __init__(self, lm: TextEncoder):
-        self.lm, self.table = lm, {}
-
-    def __call__(self, texts: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
-        missing = [t for t in dict.fromkeys(texts) if t not in self.table]
-        if missing:
-            states, mask = self.lm.encode_tokens(missing, TEXT_TOKENS)
-            self.table.update({t: (s, m) for t, s, m in zip(missing, states, mask)})
-        pairs = [self.table[t] for t in texts]
-        return torch.stack([s for s, _ in pairs]), torch.stack([m for _, m in pairs])
-
 
 
 def identity(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: TextEncoder) -> dict:

@@ -17,10 +17,11 @@ from hip_lite.core.cache import ArtifactCache
 from hip_lite.core.release import TrainedModel
 from hip_lite.core.scales import get_scale
 from hip_lite.core.scene import scene_tag
+from hip_lite.core.text import SubgoalTokens, TextEncoder
 from hip_lite.core.training import TrainLog, TrainResult, legacy_release, train_resumable
 from hip_lite.core.weights import WeightsError, load_if_released
 from hip_lite.visual.grounding import dataset_cells, pretrain
-from hip_lite.visual.noise_model import (CODE_VERSION, DiffusionConfig, SubgoalTokens, TextEncoder, VideoDiffusion,
+from hip_lite.visual.noise_model import (CODE_VERSION, DiffusionConfig, VideoDiffusion,
                                          diffusion_config, identity, net_from_ema)
 from hip_lite.visual.snapshots import release_snapshots, save_snapshot
 from hip_lite.visual.video_autoencoder import TriplaneAutoencoder, encode_video_dataset

@@ -9,9 +9,10 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from hip_lite.core.text import SubgoalTokens, TextEncoder
 from hip_lite.visual import diffusion, grounding_refit, trajectory_classifier, video_autoencoder, video_diffusion
 from hip_lite.visual.grounding import COLS, PIXELS_PER_CELL, ROWS, PixelGroundingHead, frame_pixels, kinematics, suction_tips
-from hip_lite.visual.noise_model import SubgoalTokens, TextEncoder, VideoDiffusion
+from hip_lite.visual.noise_model import VideoDiffusion
 from hip_lite.visual.trajectory_classifier import TrajectoryClassifier
 from hip_lite.visual.video_autoencoder import TriplaneAutoencoder, tiled_first_frames
 

@@ -11,6 +11,7 @@ model can propose subgoals through the `SubgoalProposer` interface.
 """
 from __future__ import annotations
 
+import functools
 import heapq
 from dataclasses import asdict, dataclass, replace
 from typing import Callable
@@ -291,6 +292,13 @@ def vocabulary(pairs: list[tuple[str, str]]) -> Vocabulary:
     return Vocabulary.from_texts([t for pair in pairs for t in pair])
 
 
+@functools.lru_cache(maxsize=4)
+def corpus_vocabulary(train_tasks: int, seed: int = 0) -> Vocabulary:
+    """The words of `corpus(train_tasks, seed)`, built once per process: each load of the released LM needs
+    them, and sampling its 6,000 tasks takes seconds (its words are fixed by the domains' code)."""
+    return vocabulary(corpus(train_tasks, seed))
+
+
 def _identity(cfg: LanguageModelConfig, lm: LanguageModel) -> dict:
     """The config and the vocabulary (the corpus's words, so a changed domain language retrains the LM)."""
     return {**asdict(cfg), "vocab": lm.vocab.itos}
@@ -298,7 +306,7 @@ def _identity(cfg: LanguageModelConfig, lm: LanguageModel) -> dict:
 
 MODEL = TrainedModel(
     "language-model", "language_model", config=lambda env, scale: language_model_config(scale),
-    build=lambda cfg: LanguageModel(cfg, vocabulary(corpus(cfg.train_tasks, cfg.seed))), identity=_identity,
+    build=lambda cfg: LanguageModel(cfg, corpus_vocabulary(cfg.train_tasks, cfg.seed)), identity=_identity,
     train=lambda cfg, minutes=None, workers=1, cache=None: train_language_model(cfg, minutes, cache),  # text: no workers
     record=time_record)
 

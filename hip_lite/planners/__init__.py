@@ -1,10 +1,18 @@
-"""The closed loop (Algorithm 1: episodes, evaluation, diagnosis) and the planners, by name."""
-from hip_lite.planners.base import Planner, SubgoalPlan
+"""The closed loop (Algorithm 1: episodes, evaluation, diagnosis) and the planners, by name.
+
+Each entry makes its planner for (env, scale): the scale an evaluation runs at, which a planner whose model
+is not released yet may read; HiP's planners read the released weights whatever the scale.
+"""
+from hip_lite.planners.base import ClosedLoopPlan, Planner, SubgoalPlan
 from hip_lite.planners.oracle import OraclePlanner
 
 
+def _oracle(env: str, scale: str) -> Planner:
+    return OraclePlanner(env)
+
+
 def _replay(encoder: str):
-    def make(env: str) -> Planner:
+    def make(env: str, scale: str) -> Planner:
         from hip_lite.planners.replay import ReplayPlanner   # lazy: torch, only for the learned planners
 
         return ReplayPlanner(env, encoder)
@@ -12,7 +20,7 @@ def _replay(encoder: str):
 
 
 def _hip(**options):
-    def make(env: str) -> Planner:
+    def make(env: str, scale: str) -> Planner:
         from hip_lite.planners.hip import HiPPlanner   # lazy: the video model (flushes denormals; see models.py)
 
         return HiPPlanner(env, **options)
@@ -20,7 +28,7 @@ def _hip(**options):
 
 
 PLANNERS = {
-    "oracle": OraclePlanner,
+    "oracle": _oracle,
     "replay-resnet": _replay("resnet"),
     "replay-vit": _replay("vit"),
     "hip": _hip(),
@@ -31,11 +39,11 @@ PLANNERS = {
 }
 
 
-def make_planner(name: str, env: str) -> Planner:
-    """The planner called `name` for domain `env`; raises ValueError listing the valid names."""
+def make_planner(name: str, env: str, scale: str = "full") -> Planner:
+    """The planner called `name` for domain `env`, evaluated at `scale`; raises ValueError listing the valid names."""
     if name not in PLANNERS:
         raise ValueError(f"unknown planner {name!r}; valid planners: {', '.join(PLANNERS)}")
-    return PLANNERS[name](env)
+    return PLANNERS[name](env, scale)
 
 
-__all__ = ["PLANNERS", "OraclePlanner", "Planner", "SubgoalPlan", "make_planner"]
+__all__ = ["PLANNERS", "ClosedLoopPlan", "OraclePlanner", "Planner", "SubgoalPlan", "make_planner"]

@@ -1,4 +1,4 @@
-"""One closed-loop episode (Algorithm 1's outer loop): plan a subgoal, execute open loop, observe."""
+"""One closed-loop episode (Algorithm 1's outer loop): plan a subgoal, execute it, observe."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -7,7 +7,7 @@ import numpy as np
 
 from hip_lite.core.timing import Timer
 from hip_lite.envs.base import Domain, TabletopEnv
-from hip_lite.envs.clips import Clip, execute_recorded
+from hip_lite.envs.clips import Clip
 from hip_lite.planners.base import Planner
 
 
@@ -46,8 +46,7 @@ def run_episode(domain: Domain, env: TabletopEnv, planner: Planner, task, record
             break
         subgoals.append(plan.subgoal)
         held_before = env.subgoal_done(plan.subgoal)
-        with timer("action_execution"):
-            frames, states = execute_recorded(env, obs, plan.actions, render_all=record)
+        frames, states = plan.execute(env, obs, timer, record)   # open loop, or closed loop (planners.base)
         obs = frames[-1]
         completed.append(not held_before and bool(env.subgoal_done(plan.subgoal)))
         reached.update({w: True for w in reached if not reached[w] and env.subgoal_done(w)})

@@ -18,7 +18,7 @@ MAX_TASKS = 10_000
 def _evaluate_chunk(job) -> list[dict]:
     env_name, planner_name, scale, indexed_tasks, desc = job
     domain = get_domain(env_name)
-    planner = make_planner(planner_name, env_name)
+    planner = make_planner(planner_name, env_name, scale)
     rows = []
     with domain.make_env() as env:
         for index, task in tqdm(indexed_tasks, desc=desc, disable=not desc, unit="episode"):
@@ -36,8 +36,8 @@ def evaluate(env: str, planner: str, split: str, tasks: int, seed: int = 0, scal
     if tasks > MAX_TASKS:
         raise ValueError(f"{tasks:,} tasks is more than one evaluation runs (at most {MAX_TASKS:,}); "
                          f"for more, evaluate several seeds (--seed)")
-    make_planner(planner, env)  # fail fast on an unknown planner or missing weights
     get_scale(scale)
+    make_planner(planner, env, scale)  # fail fast on an unknown planner or missing weights (or a ci run's training)
     indexed = list(enumerate(domain.sample_tasks(split, tasks, seed)))
     desc = f"{planner} on {env}" if progress and progress_enabled() else ""
     jobs = [(env, planner, scale, chunk, desc if workers <= 1 else "") for chunk in chunks(indexed, max(1, workers))]

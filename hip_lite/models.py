@@ -77,6 +77,13 @@ def _trajectory_classifier(env: str, scale: str) -> tuple[TrainedModel, tuple]:
     return trajectory_classifier.MODEL, (_released_autoencoder(env),)
 
 
+def _transformer_bc(env: str, scale: str) -> tuple[TrainedModel, tuple]:
+    """Table 1's Transformer BC reads w through the same frozen text encoder as the video models."""
+    from hip_lite.baselines import transformer_bc   # lazy: this baseline only (above)
+
+    return transformer_bc.MODEL, (_released_lm(),)
+
+
 TRAINABLE = {
     "language-model": _language_model,
     "subgoal-classifier": _subgoal_classifier,
@@ -86,6 +93,7 @@ TRAINABLE = {
     "video-diffusion": _video_diffusion,
     "grounding-refit": _grounding_refit,                 # pick / place maps refit alone on more demonstrations
     "trajectory-classifier": _trajectory_classifier,
+    "transformer-bc": _transformer_bc,                   # Table 1's baselines (hip_lite/baselines/)
 }
 
 

@@ -1,8 +1,126 @@
-"""Table 1's baselines: the closed loop that runs their policies."""
-import numpy as np
+"""Table 1's baselines: Transformer BC through `evaluate` on every domain, its training, its closed loop and
+the registries.
 
+The baselines are not released yet, so these tests run their ci runs: a cache and a weights folder of
+their own, holding only the released LM that the baselines read w through.
+"""
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from hip_lite import PACKAGE_DIR, cli
+from hip_lite.baselines import transformer_bc
+from hip_lite.baselines.demonstrations import action_errors, load_demonstrations
 from hip_lite.core.timing import Timer
-from hip_lite.planners import ClosedLoopPlan
+from hip_lite.core.weights import WeightsError
+from hip_lite.envs import DOMAINS
+from hip_lite.models import TRAINABLE, train_model
+from hip_lite.planners import PLANNERS, ClosedLoopPlan, make_planner
+from hip_lite.task import language
+
+
+def weights_with_only_the_lm(folder):
+    folder.mkdir()
+    for path in (PACKAGE_DIR / "weights").glob("language_model.*"):
+        shutil.copy(path, folder)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def ci_runs(tmp_path_factory):
+    """The artifact cache the ci runs train into, and weights with nothing released but the LM."""
+    root = tmp_path_factory.mktemp("baselines")
+    weights_with_only_the_lm(root / "weights")
+    patch = pytest.MonkeyPatch()
+    for var, value in (("HIP_LITE_CACHE", root / "cache"), ("HIP_LITE_WEIGHTS", root / "weights"),
+                       ("HIP_LITE_PROGRESS", "0")):
+        patch.setenv(var, str(value))
+    yield root
+    patch.undo()
+
+
+def test_the_registries_and_the_help_list_transformer_bc(capsys):
+    assert "transformer-bc" in PLANNERS and "transformer-bc" in TRAINABLE
+    with pytest.raises(SystemExit):
+        cli.main(["--help"])
+    listed = dict(line.split(": ", 1) for line in capsys.readouterr().out.splitlines()
+                  if line.startswith(("planners: ", "models: ")))
+    assert all("transformer-bc" in listed[k].split(", ") for k in ("planners", "models"))
+
+
+def test_ci_training_lowers_the_loss_and_beats_an_untrained_policy_on_unseen_tasks(ci_runs):
+    result = train_model("transformer-bc", "paint-block", "ci")
+    cfg = transformer_bc.transformer_bc_config("paint-block", "ci")
+    assert result.done and result.log.steps_done == cfg.steps
+    assert result.log.smoothed(20)[-1] < 0.9 * result.log.smoothed(20)[0]
+    lm = language.load_released()
+    untrained = transformer_bc.TransformerBC(cfg, lm.cfg.dim)
+    untrained.load_state_dict({**untrained.state_dict(), "action_mean": result.model.action_mean,
+                               "action_std": result.model.action_std})   # the same units: only the learning differs
+    held_out = load_demonstrations("paint-block", 2, split="unseen")
+    mean_action = load_demonstrations("paint-block", cfg.train_tasks).actions.reshape(-1, 7).mean(0)
+    trained, fresh = (action_errors(transformer_bc.TransformerBCPolicy(net, lm).predict, held_out, mean_action)
+                      for net in (result.model, untrained))
+    assert trained["joint_mse"] < fresh["joint_mse"], (trained, fresh)
+
+
+@pytest.mark.parametrize("env", list(DOMAINS))
+def test_evaluate_runs_transformer_bc_on_every_domain_with_json(ci_runs, env, capsys):
+    """Through the command line, as HiP: the same report; one policy query and one step per action, T-1 per subgoal."""
+    assert cli.main(["evaluate", "--env", env, "--planner", "transformer-bc", "--tasks", "1", "--scale", "ci",
+                     "--json"]) == 0
+    out = capsys.readouterr()
+    report = json.loads(out.out)
+    assert {"env", "planner", "split", "tasks", "seed", "success_rate", "progress_rate", "results",
+            "timing"} <= set(report)
+    assert report["env"] == env and report["planner"] == "transformer-bc" and len(report["results"]) == 1
+    attempts = report["subgoals_attempted"]
+    assert attempts == len(report["results"][0]["subgoals"]) > 0
+    timing = report["timing"]
+    assert timing["action_planning"]["calls"] == timing["action_execution"]["calls"] == 15 * attempts
+    assert "using its ci run" in out.err
+
+
+def test_without_a_release_full_scale_names_the_command_that_trains_it(ci_runs):
+    with pytest.raises(WeightsError, match="train transformer-bc --env kitchen-tasks --scale full --release"):
+        make_planner("transformer-bc", "kitchen-tasks", "full")
+
+
+def test_a_release_of_another_config_is_named_not_replaced_by_the_ci_run(tmp_path, monkeypatch):
+    monkeypatch.setenv("HIP_LITE_WEIGHTS", str(weights_with_only_the_lm(tmp_path / "weights")))
+    monkeypatch.setenv("HIP_LITE_CACHE", str(tmp_path / "cache"))
+    stale = transformer_bc.TransformerBC(transformer_bc.transformer_bc_config("kitchen-tasks", "full"), 128)
+    transformer_bc.MODEL.save("transformer_bc-kitchen-tasks", stale.state_dict(), {"dim": 1}, "kitchen-tasks")
+    with pytest.raises(WeightsError, match="another config"):
+        make_planner("transformer-bc", "kitchen-tasks", "ci")
+    assert not (tmp_path / "cache").exists()    # nothing trained
+
+
+def test_at_ci_scale_a_release_is_what_the_planner_runs(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("HIP_LITE_WEIGHTS", str(weights_with_only_the_lm(tmp_path / "weights")))
+    monkeypatch.setenv("HIP_LITE_CACHE", str(tmp_path / "cache"))
+    cfg, lm = transformer_bc.transformer_bc_config("kitchen-tasks", "full"), language.load_released()
+    released = transformer_bc.TransformerBC(cfg, lm.cfg.dim)
+    transformer_bc.MODEL.save("transformer_bc-kitchen-tasks", released.state_dict(),
+                              transformer_bc.MODEL.identity(cfg, released, lm), "kitchen-tasks")
+    planner = make_planner("transformer-bc", "kitchen-tasks", "ci")
+    assert planner.policy.net.cfg == cfg and "ci run" not in capsys.readouterr().err
+    assert not (tmp_path / "cache").exists()    # nothing trained
+
+
+def test_the_padding_after_a_subgoal_changes_nothing():
+    """The network cuts the word tokens after a batch's longest subgoal: each row predicts as it would alone."""
+    torch.manual_seed(0)
+    net = transformer_bc.TransformerBC(transformer_bc.transformer_bc_config("paint-block", "full"), 16).eval()
+    images, words = torch.randint(0, 255, (3, 48, 64, 3), dtype=torch.uint8), torch.randn(3, 12, 16)
+    mask = torch.arange(12)[None] < torch.tensor([[5], [7], [3]])
+    with torch.no_grad():
+        together = net(images, words, mask)
+        alone = torch.cat([net(images[i:i + 1], words[i:i + 1], mask[i:i + 1]) for i in range(3)])
+    assert torch.allclose(together, alone, atol=1e-5)
 
 
 def test_a_closed_loop_plan_asks_its_policy_on_each_new_frame(paint_block, paint_env):
@@ -20,3 +138,11 @@ def test_a_closed_loop_plan_asks_its_policy_on_each_new_frame(paint_block, paint
     assert len(frames) == len(states) == 16 and plan.actions.shape == (15, 7)
     assert [id(f) for f in seen] == [id(frames[i]) for i in (0, 4, 8, 12)]
     assert timer.summary()["action_planning"]["calls"] == 4
+
+
+def test_the_full_model_fits_a_release():
+    """<= 25 MB per released model (fp16)."""
+    net = transformer_bc.TransformerBC(transformer_bc.transformer_bc_config("paint-block", "full"), 128)
+    assert sum(t.numel() * 2 for t in net.state_dict().values() if t.is_floating_point()) <= 25e6
+    assert torch.isfinite(net(torch.zeros(2, 48, 64, 3, dtype=torch.uint8), torch.zeros(2, 12, 128),
+                              torch.ones(2, 12, dtype=torch.bool))).all()

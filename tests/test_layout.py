@@ -7,7 +7,7 @@ import sys
 from hip_lite import PACKAGE_DIR, REPO_ROOT
 
 # lowest first: a module may import its own layer and those before it
-LAYERS = ["core", "envs", "action", "visual", "task", "planners", "report", ""]
+LAYERS = ["core", "envs", "action", "visual", "task", "baselines", "planners", "report", ""]
 
 
 def _layer(module: str) -> int:
@@ -57,12 +57,14 @@ def test_the_readme_maps_every_module_of_the_tree():
 def test_only_the_video_model_flushes_denormal_floats():
     """Importing the video model switches torch to flushing denormal floats for the whole process
     (`visual.noise_model`); the other levels, the `train` registry, the planner registry and the report
-    must not import it, or models that never trained with it (and notebooks 02 and 04) would compute differently."""
+    must not import it, or models that never trained with it (and notebooks 02 and 04) would compute differently.
+    Nor may the baselines' policies: they read w as the video model does (`core.text`), not through it."""
     probe = ("import importlib, sys, torch; importlib.import_module(sys.argv[1]); "
              "print((torch.tensor([1e-39]) * 1.0).item() == 0.0)")
     for module, flushes in [("hip_lite.models", False), ("hip_lite.planners", False), ("hip_lite.report.results", False),
                             ("hip_lite.report.visualize", False), ("hip_lite.task.subgoal_classifier", False),
-                            ("hip_lite.action.inverse_dynamics", False), ("hip_lite.visual.noise_model", True)]:
+                            ("hip_lite.action.inverse_dynamics", False), ("hip_lite.planners.policies", False),
+                            ("hip_lite.visual.noise_model", True)]:
         out = subprocess.run([sys.executable, "-c", probe, module], capture_output=True, text=True, check=True)
         assert out.stdout.strip() == str(flushes), module
 

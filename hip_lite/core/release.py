@@ -8,6 +8,7 @@ the release itself (fp16, checksum, provenance, loss curve: `core.weights`) and 
 """
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -16,7 +17,7 @@ from torch import nn
 
 from hip_lite.core.scales import get_scale
 from hip_lite.core.training import TrainResult, released_run
-from hip_lite.core.weights import load_weights, save_weights, weights_info
+from hip_lite.core.weights import is_released, load_weights, save_weights, weights_info
 
 ANY_ENV = "paint-block"   # `train` needs an --env; a model that serves every domain (the LM) takes any
 
@@ -91,6 +92,17 @@ class TrainedModel:
         state = load_weights(self.weights_name(env), self.identity(cfg, model, *inputs), self.retrain_command(env))
         model.load_state_dict(self.restored_state(state))
         return model.eval()
+
+    def load_for(self, scale: str, env: str | None = None, *inputs) -> nn.Module:
+        """What a planner evaluated at `scale` reads: the released model; below `full` scale, while none is
+        released, that scale's own run instead (trained into the artifact cache on first use: about a minute
+        at `ci`), said on stderr. Released weights of another config, or damaged ones, raise as in
+        `load_released`: only their absence falls back."""
+        if get_scale(scale).name == "full" or is_released(self.weights_name(env)):
+            return self.load_released(env, *inputs)
+        print(f"{self.name}: no released weights for {env}; using its {scale} run (train and release the "
+              f"full-scale model with: {self.retrain_command(env)})", file=sys.stderr)
+        return self.train(self.config(env, scale), *inputs).model.eval()
 
     def released_info(self, env: str | None = None) -> dict:
         """The released weights' record: config, commit, sha256, loss curve, training time."""

@@ -120,6 +120,11 @@ def load_weights(name: str, config: Any | None, retrain_command: str | None = No
     return {k: (v.float() if v.is_floating_point() else v) for k, v in tensors.items()}
 
 
+def is_released(name: str) -> bool:
+    """Whether released weights `name` exist here (intact or not: loading them checks that)."""
+    return (weights_dir() / f"{tagged_weights_name(name)}.json").exists()
+
+
 def load_if_released(name: str, config: Any) -> dict | None:
     """`load_weights(name, config)`, or None when there are none of this config; corrupt ones raise."""
     try:

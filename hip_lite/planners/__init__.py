@@ -1,7 +1,8 @@
 """The closed loop (Algorithm 1: episodes, evaluation, diagnosis) and the planners, by name.
 
-Each entry makes its planner for (env, scale): the scale an evaluation runs at, which a planner whose model
-is not released yet may read; HiP's planners read the released weights whatever the scale.
+Each entry makes its planner for (env, scale). HiP's planners read the released weights whatever the
+scale; a baseline reads its released model, or at `ci` scale, while none is released, its ci run
+(`core.release.TrainedModel.load_for`).
 """
 from hip_lite.planners.base import ClosedLoopPlan, Planner, SubgoalPlan
 from hip_lite.planners.oracle import OraclePlanner
@@ -27,6 +28,15 @@ def _hip(**options):
     return make
 
 
+def _policy(baseline: str):
+    """A goal-conditioned policy of Table 1, given the oracle's subgoals (planners.policies)."""
+    def make(env: str, scale: str) -> Planner:
+        from hip_lite.planners.policies import OracleSubgoalPolicyPlanner   # lazy: torch and the LM
+
+        return OracleSubgoalPolicyPlanner.of(baseline, env, scale)
+    return make
+
+
 PLANNERS = {
     "oracle": _oracle,
     "replay-resnet": _replay("resnet"),
@@ -36,11 +46,13 @@ PLANNERS = {
     "hip-no-visual-refinement": _hip(name="hip-no-visual-refinement", omega_prime=0.0),
     "hip-no-refinement": _hip(name="hip-no-refinement", subgoals="random", omega_prime=0.0),
     "hip-best-of-8": _hip(name="hip-best-of-8", plan_candidates=8),
+    "transformer-bc": _policy("transformer-bc"),     # Table 1's baselines (hip_lite/baselines/)
 }
 
 
 def make_planner(name: str, env: str, scale: str = "full") -> Planner:
-    """The planner called `name` for domain `env`, evaluated at `scale`; raises ValueError listing the valid names."""
+    """The planner called `name` for domain `env`, evaluated at `scale` (which only a baseline whose model
+    is not released yet reads); raises ValueError listing the valid names."""
     if name not in PLANNERS:
         raise ValueError(f"unknown planner {name!r}; valid planners: {', '.join(PLANNERS)}")
     return PLANNERS[name](env, scale)

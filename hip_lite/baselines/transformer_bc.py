@@ -1,0 +1,171 @@
+"""Transformer BC with oracle subgoals (Table 1's first row): a_t ~ p(a_t | x_t, w), cloned from the oracle.
+
+A goal-conditioned transformer in the manner of RT-1, small: the 48x64 frame x_t becomes 3x4 patch tokens
+(four strided convolutions), the subgoal w becomes the frozen LM's per-word states (the paper's
+Flan-T5-Base; `core.text`), and one learned query token reads both through self-attention. Its output is
+the paper's action: six joint deltas (regressed, standardised by the demonstrations' statistics) and the
+suction's next state (a logit). It trains by behaviour cloning on the rows (x_t, w, a_t) of the oracle's
+demonstrations of the train tasks (`baselines.demonstrations`): the clips HiP's video model and inverse
+dynamics learn from. No video plan, no task planning: in closed loop it is asked for one action per frame.
+
+Its data budget beside HiP's, at full scale: the oracle's clips of the same 1,000 train tasks (paint-block
+4,709 clips, object-arrange 3,987, kitchen-tasks 3,520), which HiP's video model learns from as videos and its
+inverse dynamics as frames (T = 16 each); cloned here as their T-1 = 15 (x_t, w, a_t) rows each (paint-block
+70,635), 8,000 steps of 64 (p_psi: 6,000 steps of 128 frames; eps_phi: 32,000-48,000 steps of 32 clips).
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, replace
+from typing import Callable
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from hip_lite.action.encoders import to_float_images
+from hip_lite.baselines.demonstrations import load_demonstrations
+from hip_lite.core.cache import ArtifactCache
+from hip_lite.core.release import TrainedModel
+from hip_lite.core.scales import get_scale
+from hip_lite.core.text import TEXT_TOKENS, SubgoalTokens, TextEncoder
+from hip_lite.core.training import TrainResult, train_resumable
+from hip_lite.core.weights import fingerprint
+from hip_lite.envs.robot import N_JOINTS, STATE_DIM
+from hip_lite.task import language
+
+CODE_VERSION = "transformer-bc-1"   # of what its training writes to the cache; bump when that changes
+
+
+@dataclass(frozen=True)
+class TransformerBCConfig:
+    env: str = "paint-block"
+    train_tasks: int = 1000     # seen tasks whose oracle clips it clones: the tasks of HiP's D_video and D_inv
+    dim: int = 64
+    layers: int = 4
+    heads: int = 4
+    halvings: int = 4           # of the frame by the conv stem: 48x64 -> 3x4 patch tokens
+    steps: int = 8000           # x 64: ~7 epochs of paint-block's ~70,600 rows (4,709 clips x 15)
+    batch_size: int = 64
+    lr: float = 3e-4
+    weight_decay: float = 0.01
+    seed: int = 0
+
+
+def transformer_bc_config(env: str, scale: str) -> TransformerBCConfig:
+    """`full`: the demonstrations of the 1,000 train tasks HiP's levels learn from; `ci`: a quick run on 3 of them."""
+    full = TransformerBCConfig(env=env)
+    if get_scale(scale).name == "full":
+        return full
+    # 3 tasks: the tests train one ci run per domain; a larger peak rate, as the warm-up alone is 100 steps
+    return replace(full, train_tasks=3, steps=100, batch_size=16, lr=3e-3)
+
+
+def _stem(dim: int, halvings: int) -> nn.Sequential:
+    """48x64 RGB -> (dim, 48 / 2^halvings, 64 / 2^halvings): strided convolutions, each halving the resolution."""
+    widths = [3] + [16 << i for i in range(halvings - 1)]
+    layers = []
+    for cin, cout in zip(widths, widths[1:]):
+        layers += [nn.Conv2d(cin, cout, 3, 2, 1), nn.SiLU()]   # no norm layer: a third of a step's time on CPU
+    return nn.Sequential(*layers, nn.Conv2d(widths[-1], dim, 3, 2, 1))
+
+
+class TransformerBC(nn.Module):
+    """[query; words of w; patches of x_t] -> transformer -> the query's state -> (6 joint deltas, suction logit)."""
+
+    def __init__(self, cfg: TransformerBCConfig, text_dim: int):
+        super().__init__()
+        self.cfg = cfg
+        self.stem = _stem(cfg.dim, cfg.halvings)
+        patches = (48 >> cfg.halvings) * (64 >> cfg.halvings)
+        self.words = nn.Linear(text_dim, cfg.dim)
+        self.query = nn.Parameter(torch.zeros(1, 1, cfg.dim))
+        self.word_pos = nn.Parameter(torch.randn(1, TEXT_TOKENS, cfg.dim) * 0.02)
+        self.patch_pos = nn.Parameter(torch.randn(1, patches, cfg.dim) * 0.02)
+        layer = nn.TransformerEncoderLayer(cfg.dim, cfg.heads, 4 * cfg.dim, dropout=0.0, activation="gelu",
+                                           batch_first=True, norm_first=True)
+        self.blocks = nn.TransformerEncoder(layer, cfg.layers, enable_nested_tensor=False)
+        self.norm = nn.LayerNorm(cfg.dim)
+        self.head = nn.Linear(cfg.dim, STATE_DIM)
+        self.register_buffer("action_mean", torch.zeros(N_JOINTS))   # of the demonstrations' joint deltas
+        self.register_buffer("action_std", torch.ones(N_JOINTS))
+
+    def forward(self, images: torch.Tensor, words: torch.Tensor, word_mask: torch.Tensor) -> torch.Tensor:
+        """uint8 (B,H,W,3), word states (B,L,text_dim) with their valid mask (B,L) -> (B,7): standardised
+        joint deltas and the suction logit."""
+        n = int(word_mask.sum(1).max())    # the longest w here: the padding after it is masked anyway, so cut it
+        words = self.words(words[:, :n]) + self.word_pos[:, :n]
+        patches = self.stem(to_float_images(images)).flatten(2).transpose(1, 2) + self.patch_pos
+        x = torch.cat([self.query.expand(len(images), -1, -1), words, patches], dim=1)
+        keep = torch.ones(len(images), 1 + patches.shape[1], dtype=torch.bool)
+        ignored = ~torch.cat([keep[:, :1], word_mask[:, :n], keep[:, 1:]], dim=1)
+        return self.head(self.norm(self.blocks(x, src_key_padding_mask=ignored))[:, 0])
+
+    @torch.no_grad()
+    def predict_actions(self, images: np.ndarray, words: torch.Tensor, word_mask: torch.Tensor) -> np.ndarray:
+        """The paper's actions (B,7) in robot units: joint deltas, and the suction on where its logit is > 0."""
+        self.eval()
+        out = self(torch.from_numpy(np.ascontiguousarray(images)), words, word_mask)
+        joints = out[:, :N_JOINTS] * self.action_std + self.action_mean
+        return torch.cat([joints, (out[:, N_JOINTS:] > 0).float()], dim=1).numpy().astype(np.float64)
+
+
+class TransformerBCPolicy:
+    """The trained network with its text encoder, as the closed loop runs it (`planners.policies.Policy`)."""
+
+    def __init__(self, net: TransformerBC, lm: TextEncoder):
+        self.net, self.tokens = net.eval(), SubgoalTokens(lm)
+
+    def predict(self, frames: np.ndarray, subgoals: list[str]) -> np.ndarray:
+        """a_t for each (x_t, w) pair: (B,H,W,3), B subgoals -> (B,7)."""
+        return self.net.predict_actions(frames, *self.tokens(subgoals))
+
+    def start(self, subgoal: str) -> Callable[[np.ndarray], np.ndarray]:
+        """One attempt at w: each frame -> its next action (1,7). It keeps no history: a_t depends on x_t, w."""
+        words, mask = self.tokens([subgoal])
+        return lambda frame: self.net.predict_actions(frame[None], words, mask)
+
+
+def train_transformer_bc(cfg: TransformerBCConfig, lm: TextEncoder, minutes: float | None = None, workers: int = 1,
+                         cache: ArtifactCache | None = None) -> TrainResult:
+    """Train (or resume, or load from the cache) the policy by behaviour cloning on the train tasks' demonstrations:
+    MSE on the standardised joint deltas plus cross-entropy on the suction."""
+    torch.manual_seed(cfg.seed)
+    model = TransformerBC(cfg, lm.cfg.dim)
+
+    def make_loss(net):
+        demos = load_demonstrations(cfg.env, cfg.train_tasks, cfg.seed, workers=workers, cache=cache)
+        joints = torch.from_numpy(demos.actions[..., :N_JOINTS].reshape(-1, N_JOINTS))
+        net.action_mean.copy_(joints.mean(0))
+        net.action_std.copy_(joints.std(0) + 1e-4)   # + : a joint the oracle never turns has no spread
+        words, mask = SubgoalTokens(lm)(demos.subgoals)
+        actions = torch.from_numpy(demos.actions)
+
+        def loss_fn(net, rng):
+            clip, t = demos.draw(rng, cfg.batch_size)
+            target = actions[clip, t]
+            out = net(torch.from_numpy(demos.frames[clip, t]), words[clip], mask[clip])
+            return (F.mse_loss(out[:, :N_JOINTS], (target[:, :N_JOINTS] - net.action_mean) / net.action_std)
+                    + F.binary_cross_entropy_with_logits(out[:, N_JOINTS], target[:, N_JOINTS]))
+        return loss_fn
+
+    identity = _identity(cfg, model, lm)
+    return train_resumable("transformer_bc", identity, CODE_VERSION, model, make_loss, cfg.steps, cfg.lr,
+                           cfg.weight_decay, cfg.seed, minutes, cache,
+                           warm_start=MODEL.warm_start(identity, cfg.env))
+
+
+def _identity(cfg: TransformerBCConfig, model: TransformerBC | None, lm: TextEncoder) -> dict:
+    """The config and exactly which text encoder it reads: what its runs and release are keyed by."""
+    return {**asdict(cfg), "text_encoder": fingerprint(lm)}
+
+
+MODEL = TrainedModel("transformer-bc", "transformer_bc-{env}", config=transformer_bc_config,
+                     build=lambda cfg, lm: TransformerBC(cfg, lm.cfg.dim), identity=_identity,
+                     train=train_transformer_bc, full_precision=("action_mean", "action_std"))
+
+
+def load_policy(env: str, scale: str = "full") -> TransformerBCPolicy:
+    """The policy a planner evaluated at `scale` runs (`TrainedModel.load_for`), reading the released LM."""
+    lm = language.load_released()
+    return TransformerBCPolicy(MODEL.load_for(scale, env, lm), lm)

@@ -1,10 +1,19 @@
-"""The closed loop (Algorithm 1: episodes, evaluation, diagnosis) and the planners, by name."""
-from hip_lite.planners.base import Planner, SubgoalPlan
+"""The closed loop (Algorithm 1: episodes, evaluation, diagnosis) and the planners, by name.
+
+Each entry makes its planner for (env, scale). HiP's planners read the released weights whatever the
+scale; a baseline reads its released model, or at `ci` scale, while none is released, its ci run
+(`core.release.TrainedModel.load_for`).
+"""
+from hip_lite.planners.base import ClosedLoopPlan, Planner, SubgoalPlan
 from hip_lite.planners.oracle import OraclePlanner
 
 
+def _oracle(env: str, scale: str) -> Planner:
+    return OraclePlanner(env)
+
+
 def _replay(encoder: str):
-    def make(env: str) -> Planner:
+    def make(env: str, scale: str) -> Planner:
         from hip_lite.planners.replay import ReplayPlanner   # lazy: torch, only for the learned planners
 
         return ReplayPlanner(env, encoder)
@@ -12,15 +21,24 @@ def _replay(encoder: str):
 
 
 def _hip(**options):
-    def make(env: str) -> Planner:
+    def make(env: str, scale: str) -> Planner:
         from hip_lite.planners.hip import HiPPlanner   # lazy: the video model (flushes denormals; see models.py)
 
         return HiPPlanner(env, **options)
     return make
 
 
+def _policy(baseline: str):
+    """A goal-conditioned policy of Table 1, given the oracle's subgoals (planners.policies)."""
+    def make(env: str, scale: str) -> Planner:
+        from hip_lite.planners.policies import OracleSubgoalPolicyPlanner   # lazy: torch and the LM
+
+        return OracleSubgoalPolicyPlanner.of(baseline, env, scale)
+    return make
+
+
 PLANNERS = {
-    "oracle": OraclePlanner,
+    "oracle": _oracle,
     "replay-resnet": _replay("resnet"),
     "replay-vit": _replay("vit"),
     "hip": _hip(),
@@ -28,14 +46,16 @@ PLANNERS = {
     "hip-no-visual-refinement": _hip(name="hip-no-visual-refinement", omega_prime=0.0),
     "hip-no-refinement": _hip(name="hip-no-refinement", subgoals="random", omega_prime=0.0),
     "hip-best-of-8": _hip(name="hip-best-of-8", plan_candidates=8),
+    "transformer-bc": _policy("transformer-bc"),     # Table 1's baselines (hip_lite/baselines/)
 }
 
 
-def make_planner(name: str, env: str) -> Planner:
-    """The planner called `name` for domain `env`; raises ValueError listing the valid names."""
+def make_planner(name: str, env: str, scale: str = "full") -> Planner:
+    """The planner called `name` for domain `env`, evaluated at `scale` (which only a baseline whose model
+    is not released yet reads); raises ValueError listing the valid names."""
     if name not in PLANNERS:
         raise ValueError(f"unknown planner {name!r}; valid planners: {', '.join(PLANNERS)}")
-    return PLANNERS[name](env)
+    return PLANNERS[name](env, scale)
 
 
-__all__ = ["PLANNERS", "OraclePlanner", "Planner", "SubgoalPlan", "make_planner"]
+__all__ = ["PLANNERS", "ClosedLoopPlan", "OraclePlanner", "Planner", "SubgoalPlan", "make_planner"]

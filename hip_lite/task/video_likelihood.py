@@ -21,19 +21,27 @@ from hip_lite.visual.video_planner import VideoPlanner
 
 
 @torch.no_grad()
-def denoising_errors(planner: VideoPlanner, videos: np.ndarray, subgoals: list[str], draws: int,
-                     rng: np.random.Generator) -> np.ndarray:
-    """Each video (n,T,H,W,3) scored under its own subgoal: the mean weighted denoising error over the
-    same `draws` (k, noise) pairs for all n (the negative ELBO up to constants)."""
+def video_latents(planner: VideoPlanner, videos: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+    """The standardised latents of videos (N,T,H,W,3) and of their tiled first frames, as the model reads them."""
     model, ae = planner.model, planner.autoencoder
+    return model.standardise(ae.encode_numpy(videos)), model.standardise(ae.encode_numpy(tiled_first_frames(videos)))
+
+
+@torch.no_grad()
+def denoising_errors(planner: VideoPlanner, videos: np.ndarray, subgoals: list[str], draws: int,
+                     rng: np.random.Generator, latents: tuple[torch.Tensor, torch.Tensor] | None = None) -> np.ndarray:
+    """Each video (n,T,H,W,3) scored under its own subgoal: the mean weighted denoising error over the
+    same `draws` (k, noise) pairs for all n (the negative ELBO up to constants). `latents`: the videos'
+    `video_latents`, when already known."""
     n = len(videos)
-    z0 = model.standardise(ae.encode_numpy(videos)).repeat_interleave(draws, 0)
-    first = model.standardise(ae.encode_numpy(tiled_first_frames(videos))).repeat_interleave(draws, 0)
+    z0, first = video_latents(planner, videos) if latents is None else latents
+    z0, first = z0.repeat_interleave(draws, 0), first.repeat_interleave(draws, 0)
     k = torch.from_numpy(rng.integers(0, diffusion.K, draws)).repeat(n)
     noise = torch.from_numpy(rng.standard_normal((draws, *z0.shape[1:])).astype(np.float32)).repeat(n, 1, 1, 1)
     text, mask = planner.tokens([w for w in subgoals for _ in range(draws)])
     logits = planner.grounding_logits(np.repeat(videos[:, 0], draws, 0), first, text, mask)
-    return model.denoising_errors(z0, first, text, mask, k, noise, logits).view(n, draws).mean(1).numpy()
+    return planner.model.denoising_errors(z0, first, text, text_mask=mask, k=k, noise=noise,
+                                          grounding_logits=logits).view(n, draws).mean(1).numpy()
 
 
 def elbo_choice(planner: VideoPlanner, videos: np.ndarray, candidates: list[list[str]], draws: int = 8,
@@ -41,8 +49,13 @@ def elbo_choice(planner: VideoPlanner, videos: np.ndarray, candidates: list[list
     """For each row's true trajectory (N,T,H,W,3), the index of the candidate under which it is most likely
     (the upper bound above)."""
     rng = np.random.default_rng(seed)
-    return np.array([int(denoising_errors(planner, np.repeat(videos[i:i + 1], len(cands), 0), cands, draws, rng).argmin())
-                     for i, cands in enumerate(candidates)])
+    choices = []
+    for i, cands in enumerate(candidates):
+        # one encoding shared by every candidate: the same latents exactly, so equal texts tie exactly
+        latents = tuple(t.expand(len(cands), *t.shape[1:]) for t in video_latents(planner, videos[i:i + 1]))
+        errors = denoising_errors(planner, np.repeat(videos[i:i + 1], len(cands), 0), cands, draws, rng, latents)
+        choices.append(int(errors.argmin()))
+    return np.array(choices)
 
 
 def elbo_choice_generated(planner: VideoPlanner, observations: np.ndarray, candidates: list[list[str]],

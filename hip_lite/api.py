@@ -2,7 +2,7 @@
 
     from hip_lite import api
     hip = api.load("kitchen-tasks")                 # HiP with the domain's released models
-    episode = hip.run("open microwave and turn top knob")
+    episode = hip.run("open microwave, turn top knob, turn on light, and open left drawer")
     print(episode.success, episode.subgoals)
     episode.save_gif("hip.gif")
 
@@ -47,7 +47,6 @@ class Agent:
 
     def __init__(self, env: str, planner: str = "hip"):
         self.domain = get_domain(env)
-        self.planner_name = planner
         self.planner = make_planner(planner, env)
 
     def task(self, goal: str | None = None, seed: int = 0):

@@ -66,24 +66,28 @@ def reproduce(scale: str = "ci", only: list[str] | None = None, out: str | Path 
     stamp_path, times_path = out / ".stamps.json", out / ".seconds.json"
     stamps = json.loads(stamp_path.read_text()) if stamp_path.exists() else {}
     seconds = json.loads(times_path.read_text()) if times_path.exists() else {}
-    runs = [(notebook, name, parameters) for notebook in notebooks
+    runs = [(notebook, out / name, parameters, _fingerprint(notebook, parameters)) for notebook in notebooks
             for name, parameters in notebook_runs(notebook, scale, envs)]
     report, start = [], time.time()
-    for k, (notebook, name, parameters) in enumerate(runs):
+    for k, (notebook, target, parameters, fingerprint) in enumerate(runs):
         print(f"[{k + 1}/{len(runs)}] ", end="")
         try:
-            report.append(_run_once(papermill, notebook, out / name, parameters, stamps, force, seconds))
+            report.append(_run_once(papermill, notebook, target, parameters, fingerprint, stamps, force, seconds))
         finally:   # also after a failure, which drops that notebook's stamp
             atomic_write_bytes(stamp_path, json.dumps(stamps, indent=1).encode())
             atomic_write_bytes(times_path, json.dumps(seconds, indent=1).encode())
-        print(_time_left(time.time() - start, runs[k + 1:], stamps, seconds, force))
+        todo = [run[1].name for run in runs[k + 1:] if force or not _up_to_date(run[1], run[3], stamps)]
+        print(_time_left(time.time() - start, todo, seconds))
     return report
 
 
-def _time_left(elapsed: float, rest: list[tuple], stamps: dict, seconds: dict, force: bool) -> str:
-    """Elapsed time, and the time of the `rest` of the runs estimated from their last runs in this folder."""
-    todo = [name for notebook, name, parameters in rest   # up-to-date ones will be skipped
-            if force or stamps.get(name) != _fingerprint(notebook, parameters)]
+def _up_to_date(target: Path, fingerprint: str, stamps: dict) -> bool:
+    """Whether the executed copy at `target` is there and was run from this notebook, code and parameters."""
+    return target.exists() and stamps.get(target.name) == fingerprint
+
+
+def _time_left(elapsed: float, todo: list[str], seconds: dict) -> str:
+    """Elapsed time, and the time of the runs `todo` estimated from their last runs in this folder."""
     line = f"    elapsed {elapsed / 60:.1f} min"
     if not todo:
         return line
@@ -95,13 +99,12 @@ def _time_left(elapsed: float, rest: list[tuple], stamps: dict, seconds: dict, f
             + (f" ({len(todo) - len(known)} of them not timed here before)" if len(known) < len(todo) else ""))
 
 
-def _run_once(papermill, notebook: Path, target: Path, parameters: dict, stamps: dict, force: bool,
-              seconds: dict) -> dict:
+def _run_once(papermill, notebook: Path, target: Path, parameters: dict, fingerprint: str, stamps: dict,
+              force: bool, seconds: dict) -> dict:
     """Run `notebook` with `parameters` into `target` unless an up-to-date copy is there; record its time
     in `seconds`."""
     label = target.stem
-    fingerprint = _fingerprint(notebook, parameters)
-    if not force and target.exists() and stamps.get(target.name) == fingerprint:
+    if not force and _up_to_date(target, fingerprint, stamps):
         print(f"{label}: up to date, skipped")
         return {"notebook": label, "status": "skipped"}
     print(f"{label}: running with {parameters} (a bar counts its cells) ...", flush=True)

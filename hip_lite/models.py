@@ -84,6 +84,13 @@ def _transformer_bc(env: str, scale: str) -> tuple[TrainedModel, tuple]:
     return transformer_bc.MODEL, (_released_lm(),)
 
 
+def _action_diffuser(env: str, scale: str) -> tuple[TrainedModel, tuple]:
+    """Table 1's Action Diffuser reads w through the same frozen text encoder as the video models."""
+    from hip_lite.baselines import action_diffuser   # lazy: this baseline only (above)
+
+    return action_diffuser.MODEL, (_released_lm(),)
+
+
 TRAINABLE = {
     "language-model": _language_model,
     "subgoal-classifier": _subgoal_classifier,
@@ -94,6 +101,7 @@ TRAINABLE = {
     "grounding-refit": _grounding_refit,                 # pick / place maps refit alone on more demonstrations
     "trajectory-classifier": _trajectory_classifier,
     "transformer-bc": _transformer_bc,                   # Table 1's baselines (hip_lite/baselines/)
+    "action-diffuser": _action_diffuser,
 }
 
 

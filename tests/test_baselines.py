@@ -1,5 +1,5 @@
-"""Table 1's baselines: Transformer BC through `evaluate` on every domain, its training, its closed loop and
-the registries.
+"""Table 1's baselines: Transformer BC through `evaluate` on every domain, the Action Diffuser on one, their
+training, their closed loop and the registries.
 
 The baselines are not released yet, so these tests run their ci runs: a cache and a weights folder of
 their own, holding only the released LM that the baselines read w through.
@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from hip_lite import PACKAGE_DIR, cli
-from hip_lite.baselines import transformer_bc
+from hip_lite.baselines import action_diffuser, transformer_bc
 from hip_lite.baselines.demonstrations import action_errors, load_demonstrations
 from hip_lite.core.timing import Timer
 from hip_lite.core.weights import WeightsError
@@ -42,29 +42,50 @@ def ci_runs(tmp_path_factory):
     patch.undo()
 
 
-def test_the_registries_and_the_help_list_transformer_bc(capsys):
-    assert "transformer-bc" in PLANNERS and "transformer-bc" in TRAINABLE
+BASELINES = {   # train name -> (its config, its network, its policy)
+    "transformer-bc": (transformer_bc.transformer_bc_config, transformer_bc.TransformerBC,
+                       transformer_bc.TransformerBCPolicy),
+    "action-diffuser": (action_diffuser.action_diffuser_config, action_diffuser.ActionDiffuser,
+                        action_diffuser.ActionDiffuserPolicy),
+}
+
+
+def test_the_registries_and_the_help_list_the_baselines(capsys):
+    assert set(BASELINES) <= set(PLANNERS) & set(TRAINABLE)
     with pytest.raises(SystemExit):
         cli.main(["--help"])
     listed = dict(line.split(": ", 1) for line in capsys.readouterr().out.splitlines()
                   if line.startswith(("planners: ", "models: ")))
-    assert all("transformer-bc" in listed[k].split(", ") for k in ("planners", "models"))
+    assert all(name in listed[k].split(", ") for name in BASELINES for k in ("planners", "models"))
 
 
-def test_ci_training_lowers_the_loss_and_beats_an_untrained_policy_on_unseen_tasks(ci_runs):
-    result = train_model("transformer-bc", "paint-block", "ci")
-    cfg = transformer_bc.transformer_bc_config("paint-block", "ci")
+@pytest.mark.parametrize("name", list(BASELINES))
+def test_ci_training_lowers_the_loss_and_beats_an_untrained_policy_on_unseen_tasks(ci_runs, name):
+    config, network, policy = BASELINES[name]
+    result = train_model(name, "paint-block", "ci")
+    cfg = config("paint-block", "ci")
     assert result.done and result.log.steps_done == cfg.steps
     assert result.log.smoothed(20)[-1] < 0.9 * result.log.smoothed(20)[0]
     lm = language.load_released()
-    untrained = transformer_bc.TransformerBC(cfg, lm.cfg.dim)
+    torch.manual_seed(1)
+    untrained = network(cfg, lm.cfg.dim)
     untrained.load_state_dict({**untrained.state_dict(), "action_mean": result.model.action_mean,
                                "action_std": result.model.action_std})   # the same units: only the learning differs
     held_out = load_demonstrations("paint-block", 2, split="unseen")
     mean_action = load_demonstrations("paint-block", cfg.train_tasks).actions.reshape(-1, 7).mean(0)
-    trained, fresh = (action_errors(transformer_bc.TransformerBCPolicy(net, lm).predict, held_out, mean_action)
+    trained, fresh = (action_errors(policy(net, lm).predict, held_out, mean_action)
                       for net in (result.model, untrained))
     assert trained["joint_mse"] < fresh["joint_mse"], (trained, fresh)
+
+
+def test_action_sequences_hold_still_past_the_clip():
+    demos = load_demonstrations("paint-block", 1)
+    sequences = action_diffuser.action_sequences(demos, 15)
+    steps = demos.steps
+    assert sequences.shape == (len(demos.subgoals), steps + 14, 7)
+    assert torch.equal(sequences[:, :steps], torch.from_numpy(demos.actions))
+    assert (sequences[:, steps:, :6] == 0).all()
+    assert torch.equal(sequences[:, steps:, 6], sequences[:, steps - 1:steps, 6].expand(-1, 14))
 
 
 @pytest.mark.parametrize("env", list(DOMAINS))
@@ -84,9 +105,21 @@ def test_evaluate_runs_transformer_bc_on_every_domain_with_json(ci_runs, env, ca
     assert "using its ci run" in out.err
 
 
-def test_without_a_release_full_scale_names_the_command_that_trains_it(ci_runs):
-    with pytest.raises(WeightsError, match="train transformer-bc --env kitchen-tasks --scale full --release"):
-        make_planner("transformer-bc", "kitchen-tasks", "full")
+def test_evaluate_runs_the_action_diffuser_replanning_every_five_actions(ci_runs, capsys):
+    assert cli.main(["evaluate", "--env", "paint-block", "--planner", "action-diffuser", "--tasks", "1",
+                     "--scale", "ci", "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    attempts = report["subgoals_attempted"]
+    assert report["planner"] == "action-diffuser" and attempts > 0
+    timing = report["timing"]
+    assert timing["action_planning"]["calls"] == 3 * attempts          # 15 actions per attempt, sampled 5 at a time
+    assert timing["action_execution"]["calls"] == 3 * attempts
+
+
+@pytest.mark.parametrize("name", list(BASELINES))
+def test_without_a_release_full_scale_names_the_command_that_trains_it(ci_runs, name):
+    with pytest.raises(WeightsError, match=f"train {name} --env kitchen-tasks --scale full --release"):
+        make_planner(name, "kitchen-tasks", "full")
 
 
 def test_a_release_of_another_config_is_named_not_replaced_by_the_ci_run(tmp_path, monkeypatch):

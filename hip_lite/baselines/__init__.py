@@ -14,7 +14,7 @@ How a baseline fits, so that it is measured exactly as HiP is:
   steps one subgoal gets (`planners.base.ClosedLoopPlan`, `planners.policies`). HiP's open-loop plans
   run as before; the loop's budget stays one attempt of T-1 steps per subgoal for every planner.
 
-Modules: `demonstrations` (the behaviour-cloning rows (x_t, w, a_t) of the oracle's clips) and one module per
-baseline (`transformer_bc`). This layer sits between the task level (whose LM it reads) and the planners
-(which run it).
+Modules: `demonstrations` (the rows (x_t, w, a_t) of the oracle's clips), `observation` (the (x_t, w) encoder the
+policies share) and one module per baseline (`transformer_bc`, `action_diffuser`). This layer sits between
+the task level (whose LM it reads) and the planners (which run it).
 """

@@ -1,9 +1,8 @@
 """Transformer BC with oracle subgoals (Table 1's first row): a_t ~ p(a_t | x_t, w), cloned from the oracle.
 
-A goal-conditioned transformer in the manner of RT-1, small: the 48x64 frame x_t becomes 3x4 patch tokens
-(four strided convolutions), the subgoal w becomes the frozen LM's per-word states (the paper's
-Flan-T5-Base; `core.text`), and one learned query token reads both through self-attention. Its output is
-the paper's action: six joint deltas (regressed, standardised by the demonstrations' statistics) and the
+A goal-conditioned transformer in the manner of RT-1, small (`baselines.observation`: patch tokens of the
+48x64 frame x_t and the frozen LM's per-word states of w, read by one query token). Its output is the
+paper's action: six joint deltas (regressed, standardised by the demonstrations' statistics) and the
 suction's next state (a logit). It trains by behaviour cloning on the rows (x_t, w, a_t) of the oracle's
 demonstrations of the train tasks (`baselines.demonstrations`): the clips HiP's video model and inverse
 dynamics learn from. No video plan, no task planning: in closed loop it is asked for one action per frame.
@@ -23,18 +22,19 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from hip_lite.action.encoders import to_float_images
 from hip_lite.baselines.demonstrations import load_demonstrations
+from hip_lite.baselines.observation import ObservationEncoder
 from hip_lite.core.cache import ArtifactCache
 from hip_lite.core.release import TrainedModel
 from hip_lite.core.scales import get_scale
-from hip_lite.core.text import TEXT_TOKENS, SubgoalTokens, TextEncoder
+from hip_lite.core.text import SubgoalTokens, TextEncoder
 from hip_lite.core.training import TrainResult, train_resumable
 from hip_lite.core.weights import fingerprint
 from hip_lite.envs.robot import N_JOINTS, STATE_DIM
 from hip_lite.task import language
 
-CODE_VERSION = "transformer-bc-1"   # of what its training writes to the cache; bump when that changes
+# of what its training writes to the cache; bump when that changes (2: the encoder became a submodule)
+CODE_VERSION = "transformer-bc-2"
 
 
 @dataclass(frozen=True)
@@ -61,31 +61,13 @@ def transformer_bc_config(env: str, scale: str) -> TransformerBCConfig:
     return replace(full, train_tasks=3, steps=100, batch_size=16, lr=3e-3)
 
 
-def _stem(dim: int, halvings: int) -> nn.Sequential:
-    """48x64 RGB -> (dim, 48 / 2^halvings, 64 / 2^halvings): strided convolutions, each halving the resolution."""
-    widths = [3] + [16 << i for i in range(halvings - 1)]
-    layers = []
-    for cin, cout in zip(widths, widths[1:]):
-        layers += [nn.Conv2d(cin, cout, 3, 2, 1), nn.SiLU()]   # no norm layer: a third of a step's time on CPU
-    return nn.Sequential(*layers, nn.Conv2d(widths[-1], dim, 3, 2, 1))
-
-
 class TransformerBC(nn.Module):
-    """[query; words of w; patches of x_t] -> transformer -> the query's state -> (6 joint deltas, suction logit)."""
+    """`ObservationEncoder` (x_t, w) -> the query's state -> (6 joint deltas, suction logit)."""
 
     def __init__(self, cfg: TransformerBCConfig, text_dim: int):
         super().__init__()
         self.cfg = cfg
-        self.stem = _stem(cfg.dim, cfg.halvings)
-        patches = (48 >> cfg.halvings) * (64 >> cfg.halvings)
-        self.words = nn.Linear(text_dim, cfg.dim)
-        self.query = nn.Parameter(torch.zeros(1, 1, cfg.dim))
-        self.word_pos = nn.Parameter(torch.randn(1, TEXT_TOKENS, cfg.dim) * 0.02)
-        self.patch_pos = nn.Parameter(torch.randn(1, patches, cfg.dim) * 0.02)
-        layer = nn.TransformerEncoderLayer(cfg.dim, cfg.heads, 4 * cfg.dim, dropout=0.0, activation="gelu",
-                                           batch_first=True, norm_first=True)
-        self.blocks = nn.TransformerEncoder(layer, cfg.layers, enable_nested_tensor=False)
-        self.norm = nn.LayerNorm(cfg.dim)
+        self.encoder = ObservationEncoder(text_dim, cfg.dim, cfg.layers, cfg.heads, cfg.halvings)
         self.head = nn.Linear(cfg.dim, STATE_DIM)
         self.register_buffer("action_mean", torch.zeros(N_JOINTS))   # of the demonstrations' joint deltas
         self.register_buffer("action_std", torch.ones(N_JOINTS))
@@ -93,13 +75,7 @@ class TransformerBC(nn.Module):
     def forward(self, images: torch.Tensor, words: torch.Tensor, word_mask: torch.Tensor) -> torch.Tensor:
         """uint8 (B,H,W,3), word states (B,L,text_dim) with their valid mask (B,L) -> (B,7): standardised
         joint deltas and the suction logit."""
-        n = int(word_mask.sum(1).max())    # the longest w here: the padding after it is masked anyway, so cut it
-        words = self.words(words[:, :n]) + self.word_pos[:, :n]
-        patches = self.stem(to_float_images(images)).flatten(2).transpose(1, 2) + self.patch_pos
-        x = torch.cat([self.query.expand(len(images), -1, -1), words, patches], dim=1)
-        keep = torch.ones(len(images), 1 + patches.shape[1], dtype=torch.bool)
-        ignored = ~torch.cat([keep[:, :1], word_mask[:, :n], keep[:, 1:]], dim=1)
-        return self.head(self.norm(self.blocks(x, src_key_padding_mask=ignored))[:, 0])
+        return self.head(self.encoder(images, words, word_mask))
 
     @torch.no_grad()
     def predict_actions(self, images: np.ndarray, words: torch.Tensor, word_mask: torch.Tensor) -> np.ndarray:

@@ -24,6 +24,14 @@ def alpha_bar(k: torch.Tensor) -> torch.Tensor:
     return (f / math.cos(s / (1 + s) * math.pi / 2) ** 2).clamp(1e-5, 1.0)
 
 
+def timestep_embedding(k: torch.Tensor, dim: int) -> torch.Tensor:
+    """Sinusoidal features (B, dim) of the diffusion step k (B,), as a network reads it."""
+    half = dim // 2
+    freqs = torch.exp(-math.log(10000.0) * torch.arange(half) / half)
+    angles = k.float()[:, None] * freqs[None]
+    return torch.cat([angles.sin(), angles.cos()], dim=1)
+
+
 def _expand(a: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
     return a.reshape(-1, *([1] * (like.dim() - 1)))
 

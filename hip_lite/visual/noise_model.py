@@ -17,7 +17,6 @@ The network predicts v (diffusion.py); EMA weights are what sampling uses.
 from __future__ import annotations
 
 import copy
-import math
 from dataclasses import asdict, dataclass, replace
 
 import numpy as np
@@ -79,13 +78,6 @@ def diffusion_config(env: str, scale: str) -> DiffusionConfig:
 
 
 # --- the network ---------------------------------------------------------------------------------
-def timestep_embedding(k: torch.Tensor, dim: int) -> torch.Tensor:
-    half = dim // 2
-    freqs = torch.exp(-math.log(10000.0) * torch.arange(half) / half)
-    angles = k.float()[:, None] * freqs[None]
-    return torch.cat([angles.sin(), angles.cos()], dim=1)
-
-
 def _norm(c: int) -> nn.GroupNorm:
     return nn.GroupNorm(min(8, c), c)
 
@@ -163,7 +155,7 @@ class NoiseModel(nn.Module):
     def forward(self, z_k, k, first, text, text_mask, grounding_logits=None):
         """v-prediction for noisy latents z_k (B,C,40,16) at steps k given the first-frame latent and text;
         `grounding_logits` (B, heads, 192): the maps to read instead of this network's head's."""
-        emb = self.time(timestep_embedding(k, self.width))
+        emb = self.time(diffusion.timestep_embedding(k, self.width))
         inputs = [z_k, first]
         if self.grounding is not None:
             inputs.append(self.grounding.channels(first, text, text_mask, grounding_logits))

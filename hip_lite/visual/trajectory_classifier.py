@@ -25,7 +25,6 @@ from hip_lite.core.training import TrainResult, train_resumable
 from hip_lite.core.weights import fingerprint
 from hip_lite.envs.datasets import load_dataset
 from hip_lite.visual import diffusion
-from hip_lite.visual.noise_model import timestep_embedding
 from hip_lite.visual.video_autoencoder import TriplaneAutoencoder, encode_video_dataset
 
 CODE_VERSION = "trajectory-classifier-1"
@@ -79,7 +78,7 @@ class TrajectoryClassifier(nn.Module):
 
     def forward(self, z: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
         planes = torch.split(z, self.plane_heights, dim=2)
-        feats = [enc(p) for enc, p in zip(self.planes, planes)] + [timestep_embedding(k, 64)]
+        feats = [enc(p) for enc, p in zip(self.planes, planes)] + [diffusion.timestep_embedding(k, 64)]
         return self.mlp(torch.cat(feats, dim=1)).squeeze(1)
 
     def log_prob(self, z: torch.Tensor, k: torch.Tensor) -> torch.Tensor:

@@ -84,6 +84,13 @@ def _transformer_bc(env: str, scale: str) -> tuple[TrainedModel, tuple]:
     return transformer_bc.MODEL, (_released_lm(),)
 
 
+def _gato(env: str, scale: str) -> tuple[TrainedModel, tuple]:
+    """Table 1's Gato reads w through the same frozen text encoder as the video models."""
+    from hip_lite.baselines import gato   # lazy: this baseline only (above)
+
+    return gato.MODEL, (_released_lm(),)
+
+
 def _action_diffuser(env: str, scale: str) -> tuple[TrainedModel, tuple]:
     """Table 1's Action Diffuser reads w through the same frozen text encoder as the video models."""
     from hip_lite.baselines import action_diffuser   # lazy: this baseline only (above)
@@ -101,6 +108,7 @@ TRAINABLE = {
     "grounding-refit": _grounding_refit,                 # pick / place maps refit alone on more demonstrations
     "trajectory-classifier": _trajectory_classifier,
     "transformer-bc": _transformer_bc,                   # Table 1's baselines (hip_lite/baselines/)
+    "gato": _gato,
     "action-diffuser": _action_diffuser,
 }
 

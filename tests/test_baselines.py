@@ -1,4 +1,4 @@
-"""Table 1's baselines: Transformer BC through `evaluate` on every domain, the Action Diffuser on one, their
+"""Table 1's baselines: Transformer BC through `evaluate` on every domain, Gato and the Action Diffuser on one, their
 training, their closed loop and the registries.
 
 The baselines are not released yet, so these tests run their ci runs: a cache and a weights folder of
@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from hip_lite import PACKAGE_DIR, cli
-from hip_lite.baselines import action_diffuser, transformer_bc
+from hip_lite.baselines import action_diffuser, gato, transformer_bc
 from hip_lite.baselines.demonstrations import action_errors, load_demonstrations
 from hip_lite.core.timing import Timer
 from hip_lite.core.weights import WeightsError
@@ -45,6 +45,7 @@ def ci_runs(tmp_path_factory):
 BASELINES = {   # train name -> (its config, its network, its policy)
     "transformer-bc": (transformer_bc.transformer_bc_config, transformer_bc.TransformerBC,
                        transformer_bc.TransformerBCPolicy),
+    "gato": (gato.gato_config, gato.Gato, gato.GatoPolicy),
     "action-diffuser": (action_diffuser.action_diffuser_config, action_diffuser.ActionDiffuser,
                         action_diffuser.ActionDiffuserPolicy),
 }
@@ -103,6 +104,32 @@ def test_evaluate_runs_transformer_bc_on_every_domain_with_json(ci_runs, env, ca
     timing = report["timing"]
     assert timing["action_planning"]["calls"] == timing["action_execution"]["calls"] == 15 * attempts
     assert "using its ci run" in out.err
+
+
+def test_evaluate_runs_gato_one_action_per_frame_with_its_history(ci_runs, capsys):
+    assert cli.main(["evaluate", "--env", "paint-block", "--planner", "gato", "--tasks", "1", "--scale", "ci",
+                     "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    attempts = report["subgoals_attempted"]
+    assert report["planner"] == "gato" and attempts > 0
+    assert report["timing"]["action_planning"]["calls"] == 15 * attempts
+
+
+def test_gato_reads_the_attempt_so_far_and_nothing_after_a_step():
+    """Causal: step j's output does not change with later frames or with a_j itself; it does with earlier frames."""
+    cfg = gato.gato_config("paint-block", "ci")
+    torch.manual_seed(0)
+    net = gato.Gato(cfg, 8).eval()
+    rng = np.random.default_rng(0)
+    frames = torch.from_numpy(rng.integers(0, 255, (1, 4, 48, 64, 3), dtype=np.uint8))
+    actions = torch.from_numpy(rng.normal(size=(1, 4, 7)).astype(np.float32))
+    words, mask, real = torch.randn(1, 3, 8), torch.ones(1, 3, dtype=torch.bool), torch.ones(1, 4, dtype=torch.bool)
+    out = net(frames, actions, real, words, mask)
+    later, own, earlier = frames.clone(), actions.clone(), frames.clone()
+    later[:, 3], own[:, 1], earlier[:, 0] = 255 - later[:, 3], own[:, 1] + 1, 255 - earlier[:, 0]
+    assert torch.allclose(net(later, actions, real, words, mask)[:, :3], out[:, :3], atol=1e-5)
+    assert torch.allclose(net(frames, own, real, words, mask)[:, :2], out[:, :2], atol=1e-5)
+    assert not torch.allclose(net(earlier, actions, real, words, mask)[:, 1:], out[:, 1:], atol=1e-5)
 
 
 def test_evaluate_runs_the_action_diffuser_replanning_every_five_actions(ci_runs, capsys):

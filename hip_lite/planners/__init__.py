@@ -47,6 +47,7 @@ PLANNERS = {
     "hip-no-refinement": _hip(name="hip-no-refinement", subgoals="random", omega_prime=0.0),
     "hip-best-of-8": _hip(name="hip-best-of-8", plan_candidates=8),
     "transformer-bc": _policy("transformer-bc"),     # Table 1's baselines (hip_lite/baselines/)
+    "gato": _policy("gato"),
     "action-diffuser": _policy("action-diffuser"),
 }
 

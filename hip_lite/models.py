@@ -91,6 +91,13 @@ def _gato(env: str, scale: str) -> tuple[TrainedModel, tuple]:
     return gato.MODEL, (_released_lm(),)
 
 
+def _trajectory_transformer(env: str, scale: str) -> tuple[TrainedModel, tuple]:
+    """Table 1's Trajectory Transformer reads w through the same frozen text encoder as the video models."""
+    from hip_lite.baselines import trajectory_transformer   # lazy: this baseline only (above)
+
+    return trajectory_transformer.MODEL, (_released_lm(),)
+
+
 def _action_diffuser(env: str, scale: str) -> tuple[TrainedModel, tuple]:
     """Table 1's Action Diffuser reads w through the same frozen text encoder as the video models."""
     from hip_lite.baselines import action_diffuser   # lazy: this baseline only (above)
@@ -109,6 +116,7 @@ TRAINABLE = {
     "trajectory-classifier": _trajectory_classifier,
     "transformer-bc": _transformer_bc,                   # Table 1's baselines (hip_lite/baselines/)
     "gato": _gato,
+    "trajectory-transformer": _trajectory_transformer,
     "action-diffuser": _action_diffuser,
 }
 

@@ -1,4 +1,4 @@
-"""Table 1's baselines: Transformer BC through `evaluate` on every domain, Gato and the Action Diffuser on one, their
+"""Table 1's baselines: Transformer BC through `evaluate` on every domain, the others on one, their
 training, their closed loop and the registries.
 
 The baselines are not released yet, so these tests run their ci runs: a cache and a weights folder of
@@ -12,8 +12,8 @@ import pytest
 import torch
 
 from hip_lite import PACKAGE_DIR, cli
-from hip_lite.baselines import action_diffuser, gato, transformer_bc
-from hip_lite.baselines.demonstrations import action_errors, load_demonstrations
+from hip_lite.baselines import action_diffuser, gato, trajectory_transformer, transformer_bc
+from hip_lite.baselines.demonstrations import action_errors, action_sequences, load_demonstrations
 from hip_lite.core.timing import Timer
 from hip_lite.core.weights import WeightsError
 from hip_lite.envs import DOMAINS
@@ -46,6 +46,8 @@ BASELINES = {   # train name -> (its config, its network, its policy)
     "transformer-bc": (transformer_bc.transformer_bc_config, transformer_bc.TransformerBC,
                        transformer_bc.TransformerBCPolicy),
     "gato": (gato.gato_config, gato.Gato, gato.GatoPolicy),
+    "trajectory-transformer": (trajectory_transformer.trajectory_transformer_config,
+                               trajectory_transformer.TrajectoryTransformer, trajectory_transformer.TrajectoryTransformerPolicy),
     "action-diffuser": (action_diffuser.action_diffuser_config, action_diffuser.ActionDiffuser,
                         action_diffuser.ActionDiffuserPolicy),
 }
@@ -70,8 +72,7 @@ def test_ci_training_lowers_the_loss_and_beats_an_untrained_policy_on_unseen_tas
     lm = language.load_released()
     torch.manual_seed(1)
     untrained = network(cfg, lm.cfg.dim)
-    untrained.load_state_dict({**untrained.state_dict(), "action_mean": result.model.action_mean,
-                               "action_std": result.model.action_std})   # the same units: only the learning differs
+    untrained.load_state_dict({**untrained.state_dict(), **dict(result.model.named_buffers())})   # the same units
     held_out = load_demonstrations("paint-block", 2, split="unseen")
     mean_action = load_demonstrations("paint-block", cfg.train_tasks).actions.reshape(-1, 7).mean(0)
     trained, fresh = (action_errors(policy(net, lm).predict, held_out, mean_action)
@@ -81,7 +82,7 @@ def test_ci_training_lowers_the_loss_and_beats_an_untrained_policy_on_unseen_tas
 
 def test_action_sequences_hold_still_past_the_clip():
     demos = load_demonstrations("paint-block", 1)
-    sequences = action_diffuser.action_sequences(demos, 15)
+    sequences = action_sequences(demos, 15)
     steps = demos.steps
     assert sequences.shape == (len(demos.subgoals), steps + 14, 7)
     assert torch.equal(sequences[:, :steps], torch.from_numpy(demos.actions))
@@ -115,6 +116,16 @@ def test_evaluate_runs_gato_one_action_per_frame_with_its_history(ci_runs, capsy
     assert report["timing"]["action_planning"]["calls"] == 15 * attempts
 
 
+def test_trajectory_transformer_bins_round_trip_to_within_a_bin():
+    cfg = trajectory_transformer.trajectory_transformer_config("paint-block", "ci")
+    net = trajectory_transformer.TrajectoryTransformer(cfg, 8)
+    net.low.fill_(-0.1), net.high.fill_(0.1)
+    actions = torch.cat([torch.rand(50, 6) * 0.2 - 0.1, (torch.rand(50, 1) > 0.5).float()], dim=1)
+    back = net.to_actions(net.to_bins(actions))
+    assert (back[:, :6] - actions[:, :6]).abs().max() <= 0.2 / cfg.bins / 2 + 1e-6
+    assert torch.equal(back[:, 6], actions[:, 6])
+
+
 def test_gato_reads_the_attempt_so_far_and_nothing_after_a_step():
     """Causal: step j's output does not change with later frames or with a_j itself; it does with earlier frames."""
     cfg = gato.gato_config("paint-block", "ci")
@@ -132,12 +143,13 @@ def test_gato_reads_the_attempt_so_far_and_nothing_after_a_step():
     assert not torch.allclose(net(earlier, actions, real, words, mask)[:, 1:], out[:, 1:], atol=1e-5)
 
 
-def test_evaluate_runs_the_action_diffuser_replanning_every_five_actions(ci_runs, capsys):
-    assert cli.main(["evaluate", "--env", "paint-block", "--planner", "action-diffuser", "--tasks", "1",
+@pytest.mark.parametrize("name", ["action-diffuser", "trajectory-transformer"])
+def test_evaluate_runs_the_action_planners_replanning_every_five_actions(ci_runs, name, capsys):
+    assert cli.main(["evaluate", "--env", "paint-block", "--planner", name, "--tasks", "1",
                      "--scale", "ci", "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
     attempts = report["subgoals_attempted"]
-    assert report["planner"] == "action-diffuser" and attempts > 0
+    assert report["planner"] == name and attempts > 0
     timing = report["timing"]
     assert timing["action_planning"]["calls"] == 3 * attempts          # 15 actions per attempt, sampled 5 at a time
     assert timing["action_execution"]["calls"] == 3 * attempts

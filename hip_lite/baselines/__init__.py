@@ -15,6 +15,7 @@ How a baseline fits, so that it is measured exactly as HiP is:
   run as before; the loop's budget stays one attempt of T-1 steps per subgoal for every planner.
 
 Modules: `demonstrations` (the rows (x_t, w, a_t) of the oracle's clips), `observation` (the (x_t, w) encoder the
-policies share) and one module per baseline (`transformer_bc`, `gato`, `action_diffuser`). This layer sits between
+policies share) and one module per baseline (`transformer_bc`, `gato`, `trajectory_transformer`,
+`action_diffuser`). This layer sits between
 the task level (whose LM it reads) and the planners (which run it).
 """

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from hip_lite.baselines.demonstrations import Demonstrations, load_demonstrations
+from hip_lite.baselines.demonstrations import action_sequences, load_demonstrations
 from hip_lite.baselines.observation import ObservationEncoder
 from hip_lite.core.cache import ArtifactCache
 from hip_lite.core.release import TrainedModel
@@ -114,15 +114,6 @@ class ActionDiffuser(nn.Module):
         z0 = diffusion.ddim_sample(denoise, (len(images), self.cfg.horizon, STATE_DIM), self.cfg.sample_steps,
                                    omega=1.0, generator=generator)
         return self.to_actions(z0).numpy().astype(np.float64)
-
-
-def action_sequences(demos: Demonstrations, horizon: int) -> torch.Tensor:
-    """Each clip's actions padded past its end with holding still: (N, T-1 + horizon - 1, 7), so that row t's
-    target is [t : t + horizon]."""
-    actions = torch.from_numpy(demos.actions)
-    hold = torch.zeros(len(actions), horizon - 1, STATE_DIM)
-    hold[..., N_JOINTS] = actions[:, -1:, N_JOINTS]
-    return torch.cat([actions, hold], dim=1)
 
 
 class ActionDiffuserPolicy:

@@ -11,10 +11,11 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
+import torch
 
 from hip_lite.core.cache import ArtifactCache
 from hip_lite.envs.datasets import load_dataset
-from hip_lite.envs.robot import N_JOINTS, actions_from_states
+from hip_lite.envs.robot import N_JOINTS, STATE_DIM, actions_from_states
 
 
 @dataclass
@@ -47,6 +48,15 @@ def load_demonstrations(env: str, n_tasks: int, seed: int = 0, split: str = "see
     data = load_dataset(env, n_tasks, seed, workers, split, cache)
     actions = np.stack([actions_from_states(s) for s in data.states]).astype(np.float32)
     return Demonstrations(data.frames, actions, list(data.subgoals))
+
+
+def action_sequences(demos: Demonstrations, horizon: int) -> torch.Tensor:
+    """Each clip's actions padded past its end with holding still: (N, T-1 + horizon - 1, 7), so that row t's
+    target is [t : t + horizon]."""
+    actions = torch.from_numpy(demos.actions)
+    hold = torch.zeros(len(actions), horizon - 1, STATE_DIM)
+    hold[..., N_JOINTS] = actions[:, -1:, N_JOINTS]
+    return torch.cat([actions, hold], dim=1)
 
 
 def action_errors(predict: Callable[[np.ndarray, list[str]], np.ndarray], demos: Demonstrations,

@@ -48,6 +48,7 @@ PLANNERS = {
     "hip-best-of-8": _hip(name="hip-best-of-8", plan_candidates=8),
     "transformer-bc": _policy("transformer-bc"),     # Table 1's baselines (hip_lite/baselines/)
     "gato": _policy("gato"),
+    "trajectory-transformer": _policy("trajectory-transformer"),
     "action-diffuser": _policy("action-diffuser"),
 }
 

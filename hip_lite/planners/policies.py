@@ -11,7 +11,7 @@ from typing import Callable, Protocol
 
 import numpy as np
 
-from hip_lite.baselines import action_diffuser, gato, transformer_bc
+from hip_lite.baselines import action_diffuser, gato, trajectory_transformer, transformer_bc
 from hip_lite.core.scales import FRAMES_PER_SUBGOAL
 from hip_lite.core.timing import Timer
 from hip_lite.planners.base import ClosedLoopPlan, Planner
@@ -28,6 +28,7 @@ class Policy(Protocol):
 POLICIES: dict[str, Callable[[str, str], Policy]] = {   # name -> (env, scale) -> the policy
     "transformer-bc": transformer_bc.load_policy,
     "gato": gato.load_policy,
+    "trajectory-transformer": trajectory_transformer.load_policy,
     "action-diffuser": action_diffuser.load_policy,
 }
 

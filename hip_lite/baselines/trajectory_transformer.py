@@ -1,0 +1,173 @@
+"""Trajectory Transformer with oracle subgoals (Table 1): an autoregressive transformer over discretised actions.
+
+In the manner of the Trajectory Transformer (Janner et al. 2021), small: every dimension of every action is
+one token (each joint delta in one of `bins` bins spanning the demonstrations' range, the suction off or on),
+and a causal transformer models the H = T-1 actions from x_t on, dimension by dimension, after one token that
+holds (x_t, w) (`baselines.observation`'s encoder). It plans like the Action Diffuser (the subgoal's remaining
+actions, padded past the clip's end with holding still, `demonstrations.action_sequences`), and like it
+executes a sequence's first `replan_every` actions before decoding again from the frame they reach. Decoding
+is greedy (the original searches with a beam; greedy is its beam of one).
+
+Its data budget is Transformer BC's: the same (x_t, w) rows of the oracle's clips of the same 1,000 train
+tasks, each with its action sequence, for the same 8,000 steps of 64.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, replace
+from typing import Callable
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from hip_lite.baselines.demonstrations import action_sequences, load_demonstrations
+from hip_lite.baselines.observation import ObservationEncoder
+from hip_lite.core.cache import ArtifactCache
+from hip_lite.core.release import TrainedModel
+from hip_lite.core.scales import FRAMES_PER_SUBGOAL, get_scale
+from hip_lite.core.text import SubgoalTokens, TextEncoder
+from hip_lite.core.training import TrainResult, train_resumable
+from hip_lite.core.weights import fingerprint
+from hip_lite.envs.robot import N_JOINTS, STATE_DIM
+from hip_lite.task import language
+
+CODE_VERSION = "trajectory-transformer-1"   # of what its training writes to the cache; bump when that changes
+
+
+@dataclass(frozen=True)
+class TrajectoryTransformerConfig:
+    env: str = "paint-block"
+    train_tasks: int = 1000     # seen tasks whose oracle clips it learns from: those of HiP's D_video and D_inv
+    dim: int = 64
+    layers: int = 4             # of the observation encoder, and of the sequence model
+    heads: int = 4
+    halvings: int = 4           # 48x64 -> 3x4 patch tokens
+    bins: int = 64              # per joint delta, uniform between the demonstrations' 0.5 and 99.5 percentiles
+    horizon: int = FRAMES_PER_SUBGOAL - 1   # H: actions per decoded sequence, one subgoal's
+    replan_every: int = 5       # actions executed before decoding again from the new frame
+    steps: int = 8000           # x 64, as Transformer BC
+    batch_size: int = 64
+    lr: float = 3e-4
+    weight_decay: float = 0.01
+    seed: int = 0
+
+
+def trajectory_transformer_config(env: str, scale: str) -> TrajectoryTransformerConfig:
+    """`full`: the demonstrations of the 1,000 train tasks HiP's levels learn from; `ci`: a quick run on 3 of them."""
+    full = TrajectoryTransformerConfig(env=env)
+    if get_scale(scale).name == "full":
+        return full
+    return replace(full, train_tasks=3, steps=100, batch_size=16, lr=3e-3, horizon=5)
+
+
+class TrajectoryTransformer(nn.Module):
+    """p(token_i | (x_t, w), tokens < i) over the H x 7 tokens of an action sequence."""
+
+    def __init__(self, cfg: TrajectoryTransformerConfig, text_dim: int):
+        super().__init__()
+        self.cfg = cfg
+        self.encoder = ObservationEncoder(text_dim, cfg.dim, cfg.layers, cfg.heads, cfg.halvings)
+        self.tokens = nn.Embedding(STATE_DIM * cfg.bins, cfg.dim)   # dimension d's bin b is token d * bins + b
+        self.pos = nn.Parameter(torch.randn(1, cfg.horizon * STATE_DIM, cfg.dim) * 0.02)
+        layer = nn.TransformerEncoderLayer(cfg.dim, cfg.heads, 4 * cfg.dim, dropout=0.0, activation="gelu",
+                                           batch_first=True, norm_first=True)
+        self.blocks = nn.TransformerEncoder(layer, cfg.layers, enable_nested_tensor=False)
+        self.norm = nn.LayerNorm(cfg.dim)
+        self.head = nn.Linear(cfg.dim, cfg.bins)
+        self.register_buffer("low", torch.zeros(N_JOINTS))    # the bins' range per joint delta
+        self.register_buffer("high", torch.ones(N_JOINTS))
+
+    def logits(self, context: torch.Tensor, bins: torch.Tensor) -> torch.Tensor:
+        """The next token's bin logits (B, n+1, bins) after the (x_t, w) token (B, dim) and the first n bins (B, n)."""
+        n = bins.shape[1]
+        dims = torch.arange(n) % STATE_DIM
+        x = torch.cat([context[:, None], self.tokens(dims * self.cfg.bins + bins) + self.pos[:, :n]], dim=1)
+        causal = torch.triu(torch.ones(n + 1, n + 1, dtype=torch.bool), 1)
+        return self.head(self.norm(self.blocks(x, mask=causal)))
+
+    def to_bins(self, actions: torch.Tensor) -> torch.Tensor:
+        """Robot actions (..., 7) -> bins (..., 7): joints uniform in [low, high] (clamped), suction 0 or 1."""
+        unit = (actions[..., :N_JOINTS] - self.low) / (self.high - self.low)
+        joints = (unit * self.cfg.bins).long().clamp(0, self.cfg.bins - 1)
+        return torch.cat([joints, (actions[..., N_JOINTS:] > 0.5).long()], dim=-1)
+
+    def to_actions(self, bins: torch.Tensor) -> torch.Tensor:
+        """Bins (..., 7) -> robot actions: each joint bin's centre, the suction as it is."""
+        joints = self.low + (bins[..., :N_JOINTS].float() + 0.5) / self.cfg.bins * (self.high - self.low)
+        return torch.cat([joints, bins[..., N_JOINTS:].float()], dim=-1)
+
+    @torch.no_grad()
+    def decode(self, images: np.ndarray, words: torch.Tensor, word_mask: torch.Tensor) -> np.ndarray:
+        """Greedy decoding of action sequences (B,H,7) in robot units for B (x_t, w) pairs."""
+        self.eval()
+        context = self.encoder(torch.from_numpy(np.ascontiguousarray(images)), words, word_mask)
+        bins = torch.zeros(len(images), 0, dtype=torch.long)
+        for i in range(self.cfg.horizon * STATE_DIM):
+            logits = self.logits(context, bins)[:, -1]
+            if i % STATE_DIM == N_JOINTS:
+                logits = logits[:, :2]                        # the suction has two values
+            bins = torch.cat([bins, logits.argmax(-1, keepdim=True)], dim=1)
+        return self.to_actions(bins.reshape(len(images), self.cfg.horizon, STATE_DIM)).numpy().astype(np.float64)
+
+
+class TrajectoryTransformerPolicy:
+    """The trained network with its text encoder, as the closed loop runs it (`planners.policies.Policy`)."""
+
+    def __init__(self, net: TrajectoryTransformer, lm: TextEncoder):
+        self.net, self.tokens = net.eval(), SubgoalTokens(lm)
+
+    def predict(self, frames: np.ndarray, subgoals: list[str]) -> np.ndarray:
+        """a_t for each (x_t, w) pair, the first action of a decoded sequence: (B,H,W,3), B subgoals -> (B,7)."""
+        return self.net.decode(frames, *self.tokens(subgoals))[:, 0]
+
+    def start(self, subgoal: str) -> Callable[[np.ndarray], np.ndarray]:
+        """One attempt at w: each frame -> a decoded sequence's first `replan_every` actions."""
+        words, mask = self.tokens([subgoal])
+        every = self.net.cfg.replan_every
+        return lambda frame: self.net.decode(frame[None], words, mask)[0, :every]
+
+
+def train_trajectory_transformer(cfg: TrajectoryTransformerConfig, lm: TextEncoder, minutes: float | None = None,
+                                 workers: int = 1, cache: ArtifactCache | None = None) -> TrainResult:
+    """Train (or resume, or load from the cache) by next-token cross-entropy on the discretised action
+    sequences of the train tasks' demonstrations, given (x_t, w)."""
+    torch.manual_seed(cfg.seed)
+    model = TrajectoryTransformer(cfg, lm.cfg.dim)
+
+    def make_loss(net):
+        demos = load_demonstrations(cfg.env, cfg.train_tasks, cfg.seed, workers=workers, cache=cache)
+        joints = torch.from_numpy(demos.actions[..., :N_JOINTS].reshape(-1, N_JOINTS))
+        net.low.copy_(torch.quantile(joints, 0.005, dim=0))
+        net.high.copy_(torch.quantile(joints, 0.995, dim=0) + 1e-4)   # + : a joint the oracle never turns
+        bins = net.to_bins(action_sequences(demos, cfg.horizon)).flatten(1)   # (N, (T-1 + H-1) * 7)
+        words, mask = SubgoalTokens(lm)(demos.subgoals)
+        ahead = torch.arange(cfg.horizon * STATE_DIM)
+
+        def loss_fn(net, rng):
+            clip, t = demos.draw(rng, cfg.batch_size)
+            target = bins[torch.from_numpy(clip)[:, None], torch.from_numpy(t)[:, None] * STATE_DIM + ahead]
+            context = net.encoder(torch.from_numpy(demos.frames[clip, t]), words[clip], mask[clip])
+            logits = net.logits(context, target[:, :-1])
+            return F.cross_entropy(logits.flatten(0, 1), target.flatten())
+        return loss_fn
+
+    identity = _identity(cfg, model, lm)
+    return train_resumable("trajectory_transformer", identity, CODE_VERSION, model, make_loss, cfg.steps, cfg.lr,
+                           cfg.weight_decay, cfg.seed, minutes, cache, warm_start=MODEL.warm_start(identity, cfg.env))
+
+
+def _identity(cfg: TrajectoryTransformerConfig, model: TrajectoryTransformer | None, lm: TextEncoder) -> dict:
+    """The config and exactly which text encoder it reads: what its runs and release are keyed by."""
+    return {**asdict(cfg), "text_encoder": fingerprint(lm)}
+
+
+MODEL = TrainedModel("trajectory-transformer", "trajectory_transformer-{env}", config=trajectory_transformer_config,
+                     build=lambda cfg, lm: TrajectoryTransformer(cfg, lm.cfg.dim), identity=_identity,
+                     train=train_trajectory_transformer, full_precision=("low", "high"))
+
+
+def load_policy(env: str, scale: str = "full") -> TrajectoryTransformerPolicy:
+    """The policy a planner evaluated at `scale` runs (`TrainedModel.load_for`), reading the released LM."""
+    lm = language.load_released()
+    return TrajectoryTransformerPolicy(MODEL.load_for(scale, env, lm), lm)

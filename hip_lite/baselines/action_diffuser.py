@@ -18,53 +18,36 @@ tasks (`baselines.demonstrations`), each with its action sequence, for the same 
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 import torch
 from torch import nn
 
+from hip_lite.baselines import recipe
 from hip_lite.baselines.demonstrations import action_sequences, load_demonstrations
 from hip_lite.baselines.observation import ObservationEncoder
 from hip_lite.core.cache import ArtifactCache
 from hip_lite.core.release import TrainedModel
-from hip_lite.core.scales import FRAMES_PER_SUBGOAL, get_scale
+from hip_lite.core.scales import FRAMES_PER_SUBGOAL
 from hip_lite.core.text import SubgoalTokens, TextEncoder
 from hip_lite.core.training import TrainResult, train_resumable
-from hip_lite.core.weights import fingerprint
 from hip_lite.envs.robot import N_JOINTS, STATE_DIM
-from hip_lite.task import language
 from hip_lite.visual import diffusion
 
 CODE_VERSION = "action-diffuser-1"   # of what its training writes to the cache; bump when that changes
 
 
 @dataclass(frozen=True)
-class ActionDiffuserConfig:
-    env: str = "paint-block"
-    train_tasks: int = 1000     # seen tasks whose oracle clips it learns from: those of HiP's D_video and D_inv
-    dim: int = 64
-    layers: int = 4             # of the observation encoder
-    heads: int = 4
-    halvings: int = 4           # 48x64 -> 3x4 patch tokens
+class ActionDiffuserConfig(recipe.BaselineConfig):
     denoiser_layers: int = 2
     horizon: int = FRAMES_PER_SUBGOAL - 1   # H: actions per sampled sequence, one subgoal's
     replan_every: int = 5       # actions executed before sampling again from the new frame
     sample_steps: int = 10      # DDIM steps per sampled sequence
-    steps: int = 8000           # x 64, as Transformer BC
-    batch_size: int = 64
-    lr: float = 3e-4
-    weight_decay: float = 0.01
-    seed: int = 0
 
 
-def action_diffuser_config(env: str, scale: str) -> ActionDiffuserConfig:
-    """`full`: the demonstrations of the 1,000 train tasks HiP's levels learn from; `ci`: a quick run on 3 of them."""
-    full = ActionDiffuserConfig(env=env)
-    if get_scale(scale).name == "full":
-        return full
-    return replace(full, train_tasks=3, steps=100, batch_size=16, lr=3e-3)
+action_diffuser_config = recipe.scaled_config(ActionDiffuserConfig)   # (env, scale) -> its config
 
 
 class ActionDiffuser(nn.Module):
@@ -143,9 +126,7 @@ def train_action_diffuser(cfg: ActionDiffuserConfig, lm: TextEncoder, minutes: f
 
     def make_loss(net):
         demos = load_demonstrations(cfg.env, cfg.train_tasks, cfg.seed, workers=workers, cache=cache)
-        joints = torch.from_numpy(demos.actions[..., :N_JOINTS].reshape(-1, N_JOINTS))
-        net.action_mean.copy_(joints.mean(0))
-        net.action_std.copy_(joints.std(0) + 1e-4)   # + : a joint the oracle never turns has no spread
+        recipe.fit_joint_statistics(net, demos)
         sequences = net.standardise(action_sequences(demos, cfg.horizon))
         words, mask = SubgoalTokens(lm)(demos.subgoals)
         ahead = torch.arange(cfg.horizon)
@@ -161,23 +142,15 @@ def train_action_diffuser(cfg: ActionDiffuserConfig, lm: TextEncoder, minutes: f
             return (diffusion.min_snr_weight(k) * errors).mean()
         return loss_fn
 
-    identity = _identity(cfg, model, lm)
+    identity = recipe.identity(cfg, model, lm)
     return train_resumable("action_diffuser", identity, CODE_VERSION, model, make_loss, cfg.steps, cfg.lr,
                            cfg.weight_decay, cfg.seed, minutes, cache,
                            warm_start=MODEL.warm_start(identity, cfg.env))
 
 
-def _identity(cfg: ActionDiffuserConfig, model: ActionDiffuser | None, lm: TextEncoder) -> dict:
-    """The config and exactly which text encoder it reads: what its runs and release are keyed by."""
-    return {**asdict(cfg), "text_encoder": fingerprint(lm)}
-
-
 MODEL = TrainedModel("action-diffuser", "action_diffuser-{env}", config=action_diffuser_config,
-                     build=lambda cfg, lm: ActionDiffuser(cfg, lm.cfg.dim), identity=_identity,
+                     build=lambda cfg, lm: ActionDiffuser(cfg, lm.cfg.dim), identity=recipe.identity,
                      train=train_action_diffuser, full_precision=("action_mean", "action_std"))
 
 
-def load_policy(env: str, scale: str = "full") -> ActionDiffuserPolicy:
-    """The policy a planner evaluated at `scale` runs (`TrainedModel.load_for`), reading the released LM."""
-    lm = language.load_released()
-    return ActionDiffuserPolicy(MODEL.load_for(scale, env, lm), lm)
+load_policy = recipe.policy_loader(MODEL, ActionDiffuserPolicy)   # (env, scale) -> the policy a planner runs

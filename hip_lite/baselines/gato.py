@@ -13,7 +13,7 @@ train tasks, 8,000 steps of 64 windows.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -22,42 +22,24 @@ from torch import nn
 from torch.nn import functional as F
 
 from hip_lite.action.encoders import to_float_images
+from hip_lite.baselines import recipe
 from hip_lite.baselines.demonstrations import load_demonstrations
 from hip_lite.baselines.observation import conv_stem
 from hip_lite.core.cache import ArtifactCache
 from hip_lite.core.release import TrainedModel
-from hip_lite.core.scales import get_scale
 from hip_lite.core.text import TEXT_TOKENS, SubgoalTokens, TextEncoder
 from hip_lite.core.training import TrainResult, train_resumable
-from hip_lite.core.weights import fingerprint
 from hip_lite.envs.robot import N_JOINTS, STATE_DIM
-from hip_lite.task import language
 
 CODE_VERSION = "gato-1"   # of what its training writes to the cache; bump when that changes
 
 
 @dataclass(frozen=True)
-class GatoConfig:
-    env: str = "paint-block"
-    train_tasks: int = 1000     # seen tasks whose oracle clips it clones: those of HiP's D_video and D_inv
-    dim: int = 64
-    layers: int = 4
-    heads: int = 4
-    halvings: int = 4           # 48x64 -> 3x4 patch tokens per frame
+class GatoConfig(recipe.BaselineConfig):
     context: int = 4            # steps of the attempt it sees: frames x_{t-3..t} and actions a_{t-3..t-1}
-    steps: int = 8000           # x 64 windows, as Transformer BC's 8,000 x 64 rows
-    batch_size: int = 64
-    lr: float = 3e-4
-    weight_decay: float = 0.01
-    seed: int = 0
 
 
-def gato_config(env: str, scale: str) -> GatoConfig:
-    """`full`: the demonstrations of the 1,000 train tasks HiP's levels learn from; `ci`: a quick run on 3 of them."""
-    full = GatoConfig(env=env)
-    if get_scale(scale).name == "full":
-        return full
-    return replace(full, train_tasks=3, steps=100, batch_size=16, lr=3e-3)
+gato_config = recipe.scaled_config(GatoConfig)   # (env, scale) -> its config
 
 
 class Gato(nn.Module):
@@ -116,8 +98,7 @@ class Gato(nn.Module):
         acts = torch.cat([torch.from_numpy(actions).float(), torch.zeros(B, 1, STATE_DIM)], dim=1)
         out = self(torch.from_numpy(np.ascontiguousarray(frames)), acts, torch.ones(B, K, dtype=torch.bool),
                    words, word_mask)[:, -1]
-        joints = out[:, :N_JOINTS] * self.action_std + self.action_mean
-        return torch.cat([joints, (out[:, N_JOINTS:] > 0).float()], dim=1).numpy().astype(np.float64)
+        return recipe.robot_actions(out, self)
 
 
 class GatoPolicy:
@@ -162,9 +143,7 @@ def train_gato(cfg: GatoConfig, lm: TextEncoder, minutes: float | None = None, w
 
     def make_loss(net):
         demos = load_demonstrations(cfg.env, cfg.train_tasks, cfg.seed, workers=workers, cache=cache)
-        joints = torch.from_numpy(demos.actions[..., :N_JOINTS].reshape(-1, N_JOINTS))
-        net.action_mean.copy_(joints.mean(0))
-        net.action_std.copy_(joints.std(0) + 1e-4)   # + : a joint the oracle never turns has no spread
+        recipe.fit_joint_statistics(net, demos)
         words, mask = SubgoalTokens(lm)(demos.subgoals)
         actions = torch.from_numpy(demos.actions)
 
@@ -174,26 +153,20 @@ def train_gato(cfg: GatoConfig, lm: TextEncoder, minutes: float | None = None, w
             target = actions[clip[:, None], steps]
             real = torch.from_numpy(real)
             out = net(torch.from_numpy(demos.frames[clip[:, None], steps]), target, real, words[clip], mask[clip])
-            joint_err = ((out[..., :N_JOINTS] - (target[..., :N_JOINTS] - net.action_mean) / net.action_std) ** 2).mean(-1)
-            suction_err = F.binary_cross_entropy_with_logits(out[..., N_JOINTS], target[..., N_JOINTS], reduction="none")
+            joints = (target[..., :N_JOINTS] - net.action_mean) / net.action_std
+            joint_err = ((out[..., :N_JOINTS] - joints) ** 2).mean(-1)
+            suction_err = F.binary_cross_entropy_with_logits(out[..., N_JOINTS], target[..., N_JOINTS],
+                                                             reduction="none")
             return ((joint_err + suction_err) * real).sum() / real.sum()
         return loss_fn
 
-    identity = _identity(cfg, model, lm)
+    identity = recipe.identity(cfg, model, lm)
     return train_resumable("gato", identity, CODE_VERSION, model, make_loss, cfg.steps, cfg.lr, cfg.weight_decay,
                            cfg.seed, minutes, cache, warm_start=MODEL.warm_start(identity, cfg.env))
 
 
-def _identity(cfg: GatoConfig, model: Gato | None, lm: TextEncoder) -> dict:
-    """The config and exactly which text encoder it reads: what its runs and release are keyed by."""
-    return {**asdict(cfg), "text_encoder": fingerprint(lm)}
-
-
 MODEL = TrainedModel("gato", "gato-{env}", config=gato_config, build=lambda cfg, lm: Gato(cfg, lm.cfg.dim),
-                     identity=_identity, train=train_gato, full_precision=("action_mean", "action_std"))
+                     identity=recipe.identity, train=train_gato, full_precision=("action_mean", "action_std"))
 
 
-def load_policy(env: str, scale: str = "full") -> GatoPolicy:
-    """The policy a planner evaluated at `scale` runs (`TrainedModel.load_for`), reading the released LM."""
-    lm = language.load_released()
-    return GatoPolicy(MODEL.load_for(scale, env, lm), lm)
+load_policy = recipe.policy_loader(MODEL, GatoPolicy)   # (env, scale) -> the policy a planner runs

@@ -13,7 +13,7 @@ tasks, each with its action sequence, for the same 8,000 steps of 64.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -21,44 +21,28 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from hip_lite.baselines import recipe
 from hip_lite.baselines.demonstrations import action_sequences, load_demonstrations
 from hip_lite.baselines.observation import ObservationEncoder
 from hip_lite.core.cache import ArtifactCache
 from hip_lite.core.release import TrainedModel
-from hip_lite.core.scales import FRAMES_PER_SUBGOAL, get_scale
+from hip_lite.core.scales import FRAMES_PER_SUBGOAL
 from hip_lite.core.text import SubgoalTokens, TextEncoder
 from hip_lite.core.training import TrainResult, train_resumable
-from hip_lite.core.weights import fingerprint
 from hip_lite.envs.robot import N_JOINTS, STATE_DIM
-from hip_lite.task import language
 
 CODE_VERSION = "trajectory-transformer-1"   # of what its training writes to the cache; bump when that changes
 
 
 @dataclass(frozen=True)
-class TrajectoryTransformerConfig:
-    env: str = "paint-block"
-    train_tasks: int = 1000     # seen tasks whose oracle clips it learns from: those of HiP's D_video and D_inv
-    dim: int = 64
-    layers: int = 4             # of the observation encoder, and of the sequence model
-    heads: int = 4
-    halvings: int = 4           # 48x64 -> 3x4 patch tokens
+class TrajectoryTransformerConfig(recipe.BaselineConfig):
     bins: int = 64              # per joint delta, uniform between the demonstrations' 0.5 and 99.5 percentiles
     horizon: int = FRAMES_PER_SUBGOAL - 1   # H: actions per decoded sequence, one subgoal's
     replan_every: int = 5       # actions executed before decoding again from the new frame
-    steps: int = 8000           # x 64, as Transformer BC
-    batch_size: int = 64
-    lr: float = 3e-4
-    weight_decay: float = 0.01
-    seed: int = 0
 
 
-def trajectory_transformer_config(env: str, scale: str) -> TrajectoryTransformerConfig:
-    """`full`: the demonstrations of the 1,000 train tasks HiP's levels learn from; `ci`: a quick run on 3 of them."""
-    full = TrajectoryTransformerConfig(env=env)
-    if get_scale(scale).name == "full":
-        return full
-    return replace(full, train_tasks=3, steps=100, batch_size=16, lr=3e-3, horizon=5)
+# (env, scale) -> its config; at ci 5 actions per sequence, so that decoding is quick
+trajectory_transformer_config = recipe.scaled_config(TrajectoryTransformerConfig, horizon=5)
 
 
 class TrajectoryTransformer(nn.Module):
@@ -152,22 +136,14 @@ def train_trajectory_transformer(cfg: TrajectoryTransformerConfig, lm: TextEncod
             return F.cross_entropy(logits.flatten(0, 1), target.flatten())
         return loss_fn
 
-    identity = _identity(cfg, model, lm)
+    identity = recipe.identity(cfg, model, lm)
     return train_resumable("trajectory_transformer", identity, CODE_VERSION, model, make_loss, cfg.steps, cfg.lr,
                            cfg.weight_decay, cfg.seed, minutes, cache, warm_start=MODEL.warm_start(identity, cfg.env))
 
 
-def _identity(cfg: TrajectoryTransformerConfig, model: TrajectoryTransformer | None, lm: TextEncoder) -> dict:
-    """The config and exactly which text encoder it reads: what its runs and release are keyed by."""
-    return {**asdict(cfg), "text_encoder": fingerprint(lm)}
-
-
 MODEL = TrainedModel("trajectory-transformer", "trajectory_transformer-{env}", config=trajectory_transformer_config,
-                     build=lambda cfg, lm: TrajectoryTransformer(cfg, lm.cfg.dim), identity=_identity,
+                     build=lambda cfg, lm: TrajectoryTransformer(cfg, lm.cfg.dim), identity=recipe.identity,
                      train=train_trajectory_transformer, full_precision=("low", "high"))
 
 
-def load_policy(env: str, scale: str = "full") -> TrajectoryTransformerPolicy:
-    """The policy a planner evaluated at `scale` runs (`TrainedModel.load_for`), reading the released LM."""
-    lm = language.load_released()
-    return TrajectoryTransformerPolicy(MODEL.load_for(scale, env, lm), lm)
+load_policy = recipe.policy_loader(MODEL, TrajectoryTransformerPolicy)   # (env, scale) -> the policy a planner runs

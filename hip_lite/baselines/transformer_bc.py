@@ -14,7 +14,7 @@ inverse dynamics as frames (T = 16 each); cloned here as their T-1 = 15 (x_t, w,
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -22,43 +22,25 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from hip_lite.baselines import recipe
 from hip_lite.baselines.demonstrations import load_demonstrations
 from hip_lite.baselines.observation import ObservationEncoder
 from hip_lite.core.cache import ArtifactCache
 from hip_lite.core.release import TrainedModel
-from hip_lite.core.scales import get_scale
 from hip_lite.core.text import SubgoalTokens, TextEncoder
 from hip_lite.core.training import TrainResult, train_resumable
-from hip_lite.core.weights import fingerprint
 from hip_lite.envs.robot import N_JOINTS, STATE_DIM
-from hip_lite.task import language
 
 # of what its training writes to the cache; bump when that changes (2: the encoder became a submodule)
 CODE_VERSION = "transformer-bc-2"
 
 
 @dataclass(frozen=True)
-class TransformerBCConfig:
-    env: str = "paint-block"
-    train_tasks: int = 1000     # seen tasks whose oracle clips it clones: the tasks of HiP's D_video and D_inv
-    dim: int = 64
-    layers: int = 4
-    heads: int = 4
-    halvings: int = 4           # of the frame by the conv stem: 48x64 -> 3x4 patch tokens
-    steps: int = 8000           # x 64: ~7 epochs of paint-block's ~70,600 rows (4,709 clips x 15)
-    batch_size: int = 64
-    lr: float = 3e-4
-    weight_decay: float = 0.01
-    seed: int = 0
+class TransformerBCConfig(recipe.BaselineConfig):
+    """Transformer BC has no fields of its own: `BaselineConfig` as it is."""
 
 
-def transformer_bc_config(env: str, scale: str) -> TransformerBCConfig:
-    """`full`: the demonstrations of the 1,000 train tasks HiP's levels learn from; `ci`: a quick run on 3 of them."""
-    full = TransformerBCConfig(env=env)
-    if get_scale(scale).name == "full":
-        return full
-    # 3 tasks: the tests train one ci run per domain; a larger peak rate, as the warm-up alone is 100 steps
-    return replace(full, train_tasks=3, steps=100, batch_size=16, lr=3e-3)
+transformer_bc_config = recipe.scaled_config(TransformerBCConfig)   # (env, scale) -> its config
 
 
 class TransformerBC(nn.Module):
@@ -81,9 +63,7 @@ class TransformerBC(nn.Module):
     def predict_actions(self, images: np.ndarray, words: torch.Tensor, word_mask: torch.Tensor) -> np.ndarray:
         """The paper's actions (B,7) in robot units: joint deltas, and the suction on where its logit is > 0."""
         self.eval()
-        out = self(torch.from_numpy(np.ascontiguousarray(images)), words, word_mask)
-        joints = out[:, :N_JOINTS] * self.action_std + self.action_mean
-        return torch.cat([joints, (out[:, N_JOINTS:] > 0).float()], dim=1).numpy().astype(np.float64)
+        return recipe.robot_actions(self(torch.from_numpy(np.ascontiguousarray(images)), words, word_mask), self)
 
 
 class TransformerBCPolicy:
@@ -111,9 +91,7 @@ def train_transformer_bc(cfg: TransformerBCConfig, lm: TextEncoder, minutes: flo
 
     def make_loss(net):
         demos = load_demonstrations(cfg.env, cfg.train_tasks, cfg.seed, workers=workers, cache=cache)
-        joints = torch.from_numpy(demos.actions[..., :N_JOINTS].reshape(-1, N_JOINTS))
-        net.action_mean.copy_(joints.mean(0))
-        net.action_std.copy_(joints.std(0) + 1e-4)   # + : a joint the oracle never turns has no spread
+        recipe.fit_joint_statistics(net, demos)
         words, mask = SubgoalTokens(lm)(demos.subgoals)
         actions = torch.from_numpy(demos.actions)
 
@@ -125,23 +103,15 @@ def train_transformer_bc(cfg: TransformerBCConfig, lm: TextEncoder, minutes: flo
                     + F.binary_cross_entropy_with_logits(out[:, N_JOINTS], target[:, N_JOINTS]))
         return loss_fn
 
-    identity = _identity(cfg, model, lm)
+    identity = recipe.identity(cfg, model, lm)
     return train_resumable("transformer_bc", identity, CODE_VERSION, model, make_loss, cfg.steps, cfg.lr,
                            cfg.weight_decay, cfg.seed, minutes, cache,
                            warm_start=MODEL.warm_start(identity, cfg.env))
 
 
-def _identity(cfg: TransformerBCConfig, model: TransformerBC | None, lm: TextEncoder) -> dict:
-    """The config and exactly which text encoder it reads: what its runs and release are keyed by."""
-    return {**asdict(cfg), "text_encoder": fingerprint(lm)}
-
-
 MODEL = TrainedModel("transformer-bc", "transformer_bc-{env}", config=transformer_bc_config,
-                     build=lambda cfg, lm: TransformerBC(cfg, lm.cfg.dim), identity=_identity,
+                     build=lambda cfg, lm: TransformerBC(cfg, lm.cfg.dim), identity=recipe.identity,
                      train=train_transformer_bc, full_precision=("action_mean", "action_std"))
 
 
-def load_policy(env: str, scale: str = "full") -> TransformerBCPolicy:
-    """The policy a planner evaluated at `scale` runs (`TrainedModel.load_for`), reading the released LM."""
-    lm = language.load_released()
-    return TransformerBCPolicy(MODEL.load_for(scale, env, lm), lm)
+load_policy = recipe.policy_loader(MODEL, TransformerBCPolicy)   # (env, scale) -> the policy a planner runs

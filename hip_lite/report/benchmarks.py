@@ -12,16 +12,18 @@ from hip_lite.envs.base import Domain
 
 
 def render_fps(domain: Domain, meshes: bool, frames: int = 200, seed: int = 0) -> float:
-    """Frames per second of the 48x64 camera with the arm at random poses."""
+    """Frames per CPU-second of the 48x64 camera with the arm at random poses. CPU time, not wall time:
+    TinyRenderer draws on the calling thread, and other jobs on a loaded machine then do not count (on 2
+    cores shared with three trainings, wall-clock rates fell below half)."""
     rng = np.random.default_rng(seed)
     with domain.make_env(meshes=meshes) as env:
         env.reset(domain.sample_tasks("seen", 1, seed)[0])
         poses = rng.uniform(-0.5, 0.5, (frames, 6)) + env.home_joints()
-        start = time.perf_counter()
+        start = time.process_time()
         for q in poses:
             env.robot.set_joint_angles(q)
             env.observe()
-        return frames / (time.perf_counter() - start)
+        return frames / (time.process_time() - start)
 
 
 def triplane_shapes(T: int, channels: int = 4, h: int = 12, w: int = 16) -> dict[str, tuple]:

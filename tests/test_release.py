@@ -57,6 +57,14 @@ def test_a_model_for_every_domain_names_any_domain_in_its_retrain_command():
     assert lm_like.retrain_command("kitchen-tasks") == "python -m hip_lite train language-model --env paint-block --scale full --release"
 
 
+def test_a_calibrated_scene_model_names_its_scene_in_its_retrain_command(monkeypatch):
+    monkeypatch.setenv("HIP_LITE_SCENE", "calibrated")
+    lm_like = TrainedModel("language-model", "language_model", config=None, build=None, identity=None, train=None)
+    assert _tiny().retrain_command("paint-block").startswith("HIP_LITE_SCENE=calibrated python -m hip_lite train")
+    assert _tiny().retrain_command("kitchen-tasks").startswith("python -m")      # one scene only
+    assert lm_like.retrain_command().startswith("python -m")                      # read by every scene
+
+
 def test_the_release_guard():
     tiny, stoppable, model = _tiny(), _tiny(releases_stopped_runs=True), torch.nn.Linear(3, 1)
     assert tiny.releasable(_run(model), "full") and not tiny.releasable(_run(model), "ci")

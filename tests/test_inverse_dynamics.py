@@ -62,8 +62,10 @@ def test_short_training_beats_the_mean_state_and_resumes(tmp_path):
 
 
 def test_resumed_training_equals_uninterrupted_training(tmp_path):
+    # width 16, not 8: torch 2.13's oneDNN convolution backward segfaults on 8 channels on AVX-512 CPUs (seen on
+    # an Intel Xeon @ 2.00GHz; 16 and 32 run, as does width 8 with ONEDNN_MAX_CPU_ISA=AVX2)
     cfg = replace(inverse_dynamics_config("paint-block", "resnet", "ci"), train_tasks=1, steps=6, batch_size=8,
-                  encoder=EncoderConfig(width=8, depth=2, feature_dim=16))
+                  encoder=EncoderConfig(width=16, depth=2, feature_dim=16))
     straight = train_inverse_dynamics(cfg, cache=ArtifactCache(tmp_path / "a"))
     cache = ArtifactCache(tmp_path / "b")
     assert not train_inverse_dynamics(cfg, minutes=0.0, cache=cache).done

@@ -26,7 +26,7 @@ import torch
 from torch import nn
 
 from hip_lite.baselines import recipe
-from hip_lite.baselines.demonstrations import action_sequences, load_demonstrations
+from hip_lite.baselines.demonstrations import action_sequences
 from hip_lite.baselines.observation import ObservationEncoder
 from hip_lite.core.cache import ArtifactCache
 from hip_lite.core.release import TrainedModel
@@ -73,13 +73,8 @@ class ActionDiffuser(nn.Module):
         x = torch.cat([context[:, None], step[:, None], self.actions_in(z_k) + self.pos], dim=1)
         return self.out(self.denoiser(x)[:, 2:])
 
-    def standardise(self, actions: torch.Tensor) -> torch.Tensor:
-        """Robot actions (..., 7) -> what the diffusion models: joints in units of their spread, suction +-1."""
-        return torch.cat([(actions[..., :N_JOINTS] - self.action_mean) / self.action_std,
-                          2 * actions[..., N_JOINTS:] - 1], dim=-1)
-
     def to_actions(self, z: torch.Tensor) -> torch.Tensor:
-        """The inverse of `standardise`, the suction on where it is > 0."""
+        """The inverse of `recipe.standardised`, the suction on where it is > 0."""
         return torch.cat([z[..., :N_JOINTS] * self.action_std + self.action_mean,
                           (z[..., N_JOINTS:] > 0).float()], dim=-1)
 
@@ -125,10 +120,9 @@ def train_action_diffuser(cfg: ActionDiffuserConfig, lm: TextEncoder, minutes: f
     model = ActionDiffuser(cfg, lm.cfg.dim)
 
     def make_loss(net):
-        demos = load_demonstrations(cfg.env, cfg.train_tasks, cfg.seed, workers=workers, cache=cache)
+        demos, words, mask = recipe.demonstrations(cfg, lm, workers, cache)
         recipe.fit_joint_statistics(net, demos)
-        sequences = net.standardise(action_sequences(demos, cfg.horizon))
-        words, mask = SubgoalTokens(lm)(demos.subgoals)
+        sequences = recipe.standardised(action_sequences(demos, cfg.horizon), net)
         ahead = torch.arange(cfg.horizon)
 
         def loss_fn(net, rng):

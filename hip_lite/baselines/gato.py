@@ -19,11 +19,9 @@ from typing import Callable
 import numpy as np
 import torch
 from torch import nn
-from torch.nn import functional as F
 
 from hip_lite.action.encoders import to_float_images
 from hip_lite.baselines import recipe
-from hip_lite.baselines.demonstrations import load_demonstrations
 from hip_lite.baselines.observation import conv_stem
 from hip_lite.core.cache import ArtifactCache
 from hip_lite.core.release import TrainedModel
@@ -73,7 +71,7 @@ class Gato(nn.Module):
         n = int(word_mask.sum(1).max())
         patches = self.stem(to_float_images(frames.flatten(0, 1))).flatten(2).transpose(1, 2)
         patches = patches.reshape(B, K, self.patches, -1) + self.patch_pos + self.step_pos[:, :K]
-        acts = self.actions_in(self.standardise(actions))[:, :, None] + self.action_type + self.step_pos[:, :K]
+        acts = self.actions_in(recipe.standardised(actions, self))[:, :, None] + self.action_type + self.step_pos[:, :K]
         steps = torch.cat([patches, acts], dim=2).flatten(1, 2)                  # (B, K * (patches + 1), dim)
         x = torch.cat([self.words(words[:, :n]) + self.word_pos[:, :n], steps], dim=1)
         per_step = valid[:, :, None].expand(-1, -1, self.patches + 1).flatten(1)
@@ -82,11 +80,6 @@ class Gato(nn.Module):
         h = self.norm(self.blocks(x, mask=causal, src_key_padding_mask=ignored))
         last_patch = n + torch.arange(K) * (self.patches + 1) + self.patches - 1
         return self.head(h[:, last_patch])
-
-    def standardise(self, actions: torch.Tensor) -> torch.Tensor:
-        """Robot actions (..., 7) as the action tokens read them: joints in units of their spread, suction +-1."""
-        return torch.cat([(actions[..., :N_JOINTS] - self.action_mean) / self.action_std,
-                          2 * actions[..., N_JOINTS:] - 1], dim=-1)
 
     @torch.no_grad()
     def next_actions(self, frames: np.ndarray, actions: np.ndarray, words: torch.Tensor,
@@ -142,9 +135,8 @@ def train_gato(cfg: GatoConfig, lm: TextEncoder, minutes: float | None = None, w
     model = Gato(cfg, lm.cfg.dim)
 
     def make_loss(net):
-        demos = load_demonstrations(cfg.env, cfg.train_tasks, cfg.seed, workers=workers, cache=cache)
+        demos, words, mask = recipe.demonstrations(cfg, lm, workers, cache)
         recipe.fit_joint_statistics(net, demos)
-        words, mask = SubgoalTokens(lm)(demos.subgoals)
         actions = torch.from_numpy(demos.actions)
 
         def loss_fn(net, rng):
@@ -153,11 +145,7 @@ def train_gato(cfg: GatoConfig, lm: TextEncoder, minutes: float | None = None, w
             target = actions[clip[:, None], steps]
             real = torch.from_numpy(real)
             out = net(torch.from_numpy(demos.frames[clip[:, None], steps]), target, real, words[clip], mask[clip])
-            joints = (target[..., :N_JOINTS] - net.action_mean) / net.action_std
-            joint_err = ((out[..., :N_JOINTS] - joints) ** 2).mean(-1)
-            suction_err = F.binary_cross_entropy_with_logits(out[..., N_JOINTS], target[..., N_JOINTS],
-                                                             reduction="none")
-            return ((joint_err + suction_err) * real).sum() / real.sum()
+            return (recipe.cloning_errors(out, target, net) * real).sum() / real.sum()
         return loss_fn
 
     identity = recipe.identity(cfg, model, lm)

@@ -11,11 +11,13 @@ from typing import Any, Callable
 
 import numpy as np
 import torch
+from torch.nn import functional as F
 
-from hip_lite.baselines.demonstrations import Demonstrations
+from hip_lite.baselines.demonstrations import Demonstrations, load_demonstrations
+from hip_lite.core.cache import ArtifactCache
 from hip_lite.core.release import TrainedModel
 from hip_lite.core.scales import get_scale
-from hip_lite.core.text import TextEncoder
+from hip_lite.core.text import SubgoalTokens, TextEncoder
 from hip_lite.core.weights import fingerprint
 from hip_lite.envs.robot import N_JOINTS
 from hip_lite.task import language
@@ -58,6 +60,28 @@ def fit_joint_statistics(net: torch.nn.Module, demos: Demonstrations) -> None:
     joints = torch.from_numpy(demos.actions[..., :N_JOINTS].reshape(-1, N_JOINTS))
     net.action_mean.copy_(joints.mean(0))
     net.action_std.copy_(joints.std(0) + 1e-4)   # + : a joint the oracle never turns has no spread
+
+
+def demonstrations(cfg: Any, lm: TextEncoder, workers: int = 1, cache: ArtifactCache | None = None
+                   ) -> tuple[Demonstrations, torch.Tensor, torch.Tensor]:
+    """The demonstrations a baseline of `cfg` learns from, with the frozen word states (and mask) of each clip's w."""
+    demos = load_demonstrations(cfg.env, cfg.train_tasks, cfg.seed, workers=workers, cache=cache)
+    return demos, *SubgoalTokens(lm)(demos.subgoals)
+
+
+def standardised(actions: torch.Tensor, net: torch.nn.Module) -> torch.Tensor:
+    """Robot actions (..., 7) in the units a network reads or models them: joints in units of their spread
+    (`fit_joint_statistics`), suction +-1."""
+    return torch.cat([(actions[..., :N_JOINTS] - net.action_mean) / net.action_std,
+                      2 * actions[..., N_JOINTS:] - 1], dim=-1)
+
+
+def cloning_errors(out: torch.Tensor, target: torch.Tensor, net: torch.nn.Module) -> torch.Tensor:
+    """Behaviour cloning's error per action (...): squared error of the standardised joint deltas (mean over
+    joints) plus the suction logit's cross-entropy, for a regressing head's output `out` (..., 7)."""
+    joints = (target[..., :N_JOINTS] - net.action_mean) / net.action_std
+    return (((out[..., :N_JOINTS] - joints) ** 2).mean(-1)
+            + F.binary_cross_entropy_with_logits(out[..., N_JOINTS], target[..., N_JOINTS], reduction="none"))
 
 
 def robot_actions(out: torch.Tensor, net: torch.nn.Module) -> np.ndarray:

@@ -22,7 +22,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from hip_lite.baselines import recipe
-from hip_lite.baselines.demonstrations import action_sequences, load_demonstrations
+from hip_lite.baselines.demonstrations import action_sequences
 from hip_lite.baselines.observation import ObservationEncoder
 from hip_lite.core.cache import ArtifactCache
 from hip_lite.core.release import TrainedModel
@@ -120,12 +120,11 @@ def train_trajectory_transformer(cfg: TrajectoryTransformerConfig, lm: TextEncod
     model = TrajectoryTransformer(cfg, lm.cfg.dim)
 
     def make_loss(net):
-        demos = load_demonstrations(cfg.env, cfg.train_tasks, cfg.seed, workers=workers, cache=cache)
+        demos, words, mask = recipe.demonstrations(cfg, lm, workers, cache)
         joints = torch.from_numpy(demos.actions[..., :N_JOINTS].reshape(-1, N_JOINTS))
         net.low.copy_(torch.quantile(joints, 0.005, dim=0))
         net.high.copy_(torch.quantile(joints, 0.995, dim=0) + 1e-4)   # + : a joint the oracle never turns
         bins = net.to_bins(action_sequences(demos, cfg.horizon)).flatten(1)   # (N, (T-1 + H-1) * 7)
-        words, mask = SubgoalTokens(lm)(demos.subgoals)
         ahead = torch.arange(cfg.horizon * STATE_DIM)
 
         def loss_fn(net, rng):

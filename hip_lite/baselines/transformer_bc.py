@@ -20,10 +20,8 @@ from typing import Callable
 import numpy as np
 import torch
 from torch import nn
-from torch.nn import functional as F
 
 from hip_lite.baselines import recipe
-from hip_lite.baselines.demonstrations import load_demonstrations
 from hip_lite.baselines.observation import ObservationEncoder
 from hip_lite.core.cache import ArtifactCache
 from hip_lite.core.release import TrainedModel
@@ -90,17 +88,15 @@ def train_transformer_bc(cfg: TransformerBCConfig, lm: TextEncoder, minutes: flo
     model = TransformerBC(cfg, lm.cfg.dim)
 
     def make_loss(net):
-        demos = load_demonstrations(cfg.env, cfg.train_tasks, cfg.seed, workers=workers, cache=cache)
+        demos, words, mask = recipe.demonstrations(cfg, lm, workers, cache)
         recipe.fit_joint_statistics(net, demos)
-        words, mask = SubgoalTokens(lm)(demos.subgoals)
         actions = torch.from_numpy(demos.actions)
 
         def loss_fn(net, rng):
             clip, t = demos.draw(rng, cfg.batch_size)
             target = actions[clip, t]
             out = net(torch.from_numpy(demos.frames[clip, t]), words[clip], mask[clip])
-            return (F.mse_loss(out[:, :N_JOINTS], (target[:, :N_JOINTS] - net.action_mean) / net.action_std)
-                    + F.binary_cross_entropy_with_logits(out[:, N_JOINTS], target[:, N_JOINTS]))
+            return recipe.cloning_errors(out, target, net).mean()
         return loss_fn
 
     identity = recipe.identity(cfg, model, lm)

@@ -218,3 +218,30 @@ def test_the_full_model_fits_a_release():
     assert sum(t.numel() * 2 for t in net.state_dict().values() if t.is_floating_point()) <= 25e6
     assert torch.isfinite(net(torch.zeros(2, 48, 64, 3, dtype=torch.uint8), torch.zeros(2, 12, 128),
                               torch.ones(2, 12, dtype=torch.bool))).all()
+
+
+def test_the_data_budget_is_read_from_the_released_records(isolated_outputs):
+    from hip_lite.core.weights import save_weights
+    from hip_lite.report import baselines as budgets
+
+    (isolated_outputs / "weights").mkdir()
+    save_weights("gato-kitchen-tasks", torch.nn.Linear(2, 1).state_dict(), {"train_tasks": 1000, "batch_size": 64},
+                 retrain_command="python -m hip_lite train gato", half=False,
+                 training_curve={"steps": [99, 7999], "loss": [1.0, 0.1], "seconds": [6.0, 600.0]})
+    assert budgets.training_budget("gato-kitchen-tasks") == {"train_tasks": 1000, "steps": 8000, "batch_size": 64,
+                                                             "examples_drawn": 512000, "training_minutes": 10.0}
+    rows = {r["model"]: r["budget"] for r in budgets.budget_rows("kitchen-tasks")}
+    assert rows["gato"]["steps"] == 8000 and rows["transformer-bc"] is None   # not released here
+    assert set(budgets.BASELINES) <= set(rows) and len(rows) == len(budgets.BASELINES) + len(budgets.HIP_MODELS)
+    lines = budgets.budget_lines(budgets.budget_rows("kitchen-tasks"))
+    assert "512,000" in next(l for l in lines if l.startswith("gato")) and "not released yet" in lines[-1]
+
+
+def test_table_1s_baseline_rows_sit_beside_hips():
+    from hip_lite.report.paper import PAPER_BASELINES, paper_success
+
+    assert set(BASELINES) <= set(PAPER_BASELINES)
+    assert paper_success("gato", "kitchen-tasks", "unseen") == (66.8, 12.2)
+    assert paper_success("action-diffuser", "paint-block", "seen") == (21.6, 2.6)
+    assert paper_success("saycan", "kitchen-tasks", "seen") is None       # the paper does not run it there
+    assert paper_success("hip", "paint-block", "unseen") == (72.8, 1.7)   # HiP's rows: the domains' settings

@@ -192,6 +192,12 @@ def test_committed_hip_summary_is_in_percent_beside_the_papers_numbers(monkeypat
     floor = results.do_nothing_floor("kitchen-tasks", "unseen", 3, [0, 1])
     assert rows[0]["do_nothing_unseen"] == rows[1]["do_nothing_unseen"] == floor and "do_nothing_seen" in rows[0]
     assert floor == pytest.approx(percent_mean_and_stderr([do_nothing_success("kitchen-tasks", "unseen", 3, seed=s) for s in (0, 1)]))
+    assert results.success_summary(["kitchen-tasks"], "baselines") == []   # another notebook's result: none committed
+    lines = results.success_lines(rows)
+    assert len(lines) == 3 and "83.5 +- 10.2" in lines[1] and lines[2].split()[2:4] == ["-", "20.0"]
+    from hip_lite.report.visualize import success_chart
+    fig = success_chart(rows)      # one bar per (planner, split): hip seen and unseen, hip-no-refinement unseen
+    assert len(fig.axes[0].patches) == 3
 
 
 def test_released_weights_of_a_fixed_budget_are_a_finished_run(isolated_outputs, tmp_path):

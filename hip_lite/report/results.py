@@ -112,15 +112,20 @@ def do_nothing_floor(env: str, split: str, tasks: int, seeds) -> tuple[float, fl
 
 
 def hip_summary(env_names) -> list[dict]:
-    """Notebook 05's headline at full scale, one row per domain and planner with a committed result
-    (`figures/hip_<env>.result.json`): success in % on each split as (mean, standard error over seeds),
+    """Notebook 05's headline at full scale (`success_summary` of `figures/hip_<env>.result.json`)."""
+    return success_summary(env_names, "hip")
+
+
+def success_summary(env_names, result: str) -> list[dict]:
+    """A closed-loop notebook's headline at full scale, one row per domain and planner with a committed result
+    (`figures/<result>_<env>.result.json`): success in % on each split as (mean, standard error over seeds),
     beside the paper's (None where it reports none), and, for a domain whose success can hold in part at
     the start (kitchen-tasks), the do-nothing floor on the result's own seeds and tasks (`do_nothing_<split>`)."""
     rows = []
     for env in env_names:
-        result, provenance = load_result(f"hip_{env}", "full"), load_provenance(f"hip_{env}", "full")
+        committed, provenance = load_result(f"{result}_{env}", "full"), load_provenance(f"{result}_{env}", "full")
         floors = {}
-        for planner, by_split in (result or {}).get("success", {}).items():
+        for planner, by_split in (committed or {}).get("success", {}).items():
             row = {"env": env, "planner": planner}
             for split, values in by_split.items():
                 row[split], row[f"paper_{split}"] = percent_mean_and_stderr(values), paper_success(planner, env, split)
@@ -130,3 +135,16 @@ def hip_summary(env_names) -> list[dict]:
                     row[f"do_nothing_{split}"] = floors[split]
             rows.append(row)
     return rows
+
+
+def success_lines(rows: list[dict]) -> list[str]:
+    """`success_summary` rows as a fixed-width table: ours on each split, the paper's, the do-nothing floor."""
+    fmt = lambda v: f"{v[0]:5.1f} +- {v[1]:4.1f}" if v else "-"
+    lines = [f"{'domain':<16}{'planner':<22}{'seen':>14}{'unseen':>14}   paper seen / unseen       "
+             "do nothing seen / unseen"]
+    for r in rows:
+        lines.append(f"{r['env']:<16}{r['planner']:<22}{fmt(r.get('seen')):>14}{fmt(r.get('unseen')):>14}   "
+                     f"{fmt(r.get('paper_seen'))} / {fmt(r.get('paper_unseen'))}"
+                     + (f"   {fmt(r.get('do_nothing_seen'))} / {fmt(r.get('do_nothing_unseen'))}"
+                        if "do_nothing_unseen" in r else ""))
+    return lines

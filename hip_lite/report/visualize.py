@@ -280,3 +280,29 @@ def plan_quality_figure(committed: dict):
     fig.suptitle(f"plan quality vs training time ({committed['cases']} unseen subgoals, full scale)", fontsize=10)
     fig.tight_layout()
     return fig
+
+
+def success_chart(rows: list[dict]):
+    """Bars of success (%, standard error over seeds) per domain and planner and split (`results.success_summary`
+    rows), the paper's number as a black mark and the do-nothing floor, where a domain has one, as a grey mark."""
+    fig, ax = plt.subplots(figsize=(11, 3.6))
+    labelled = set()
+    for i, r in enumerate(rows):
+        for j, split in enumerate(("seen", "unseen")):
+            if split not in r:
+                continue
+            x = i + 0.2 * (2 * j - 1)
+            ax.bar(x, r[split][0], 0.38, yerr=r[split][1], color=["tab:blue", "tab:orange"][j],
+                   label=split if split not in labelled else None)
+            labelled.add(split)
+            for key, style, label in ((f"paper_{split}", dict(color="k"), "paper"),
+                                      (f"do_nothing_{split}", dict(color="0.55"), "doing nothing")):
+                if r.get(key):
+                    ax.plot(x, r[key][0], "_", markersize=18, mew=2, label=label if label not in labelled else None,
+                            **style)
+                    labelled.add(label)
+    ax.set_xticks(range(len(rows)), [f"{r['env']}\n{r['planner']}" for r in rows], fontsize=7, rotation=25, ha="right")
+    ax.set(ylabel="success (%)", ylim=(0, 100))
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
+    fig.tight_layout()
+    return fig

@@ -126,6 +126,18 @@ def test_text_encoder_features(small_lm):
     assert summary.shape == mean_only.shape and not torch.allclose(summary[0], summary[1])
 
 
+def test_text_features_without_the_goal_read_the_candidate_alone(small_lm):
+    goals = ["place red block in brown box", "place white block in red bowl"]
+    w = ["place red block in brown box"]
+    with_goal, alone = tp.TextFeatures(small_lm), tp.TextFeatures(small_lm, goal_context=False)
+    assert not torch.allclose(*with_goal.candidates(goals, [w, w])[:, 0])    # the same words read after two goals
+    assert torch.equal(*alone.candidates(goals, [w, w])[:, 0])               # the same words alone
+    assert torch.equal(alone(goals), torch.zeros(2, alone.goal_dim))
+    model = tp.make_classifier(replace(tp.classifier_config("paint-block", "ci"), goal_context=False),
+                               alone.goal_dim, alone.candidate_dim)
+    assert not tp.TextFeatures.of(model, small_lm).goal_context     # what a planner reads it with
+
+
 @pytest.mark.parametrize("kind,readout", [("resnet", "mlp"), ("vit", "mlp"), ("resnet", "decoder")])
 def test_classifier_shapes_masking_and_order_equivariance(kind, readout):
     torch.manual_seed(0)

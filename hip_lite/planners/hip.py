@@ -40,8 +40,8 @@ class HiPPlanner(Planner):
         self.M = get_domain(env).num_candidates
         lm = language.load_released()
         self.proposer = LMProposer(lm, env)
-        self.text = subgoal_classifier.TextFeatures(lm)
         self.classifier = subgoal_classifier.load_released(env, lm) if subgoals == "learned" else None
+        self.text = subgoal_classifier.TextFeatures.of(self.classifier, lm) if self.classifier else None
         self.video = VideoPlanner.released(env, lm, omega_prime=omega_prime)
         self.inverse_dynamics = load_inverse_dynamics(env, encoder)
         if plan_candidates > 1:

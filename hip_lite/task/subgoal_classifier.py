@@ -46,11 +46,13 @@ class ClassifierConfig:
     readout: str = "mlp"      # how candidates meet the image: "mlp" (the paper's, `SubgoalClassifier`) or
                               # "decoder" (`CandidateDecoder`)
     mirror: bool = False      # also train on left-right / front-back mirror images (what is in a box survives)
+    goal_context: bool = True  # read each candidate after the goal, and the goal's features (`TextFeatures`);
+                               # False: the candidate alone and no goal, f_phi(x, w_j)
 
 
 # Fields added after the first f_phi releases: left out of the identity at these values, so that
 # those releases (paint-block, kitchen-tasks) still load.
-_LATER_FIELDS = {"readout": "mlp", "mirror": False}
+_LATER_FIELDS = {"readout": "mlp", "mirror": False, "goal_context": True}
 
 
 def classifier_config(env: str, scale: str, train_tasks: int | None = None) -> ClassifierConfig:
@@ -168,16 +170,26 @@ class TextFeatures:
     Pooled candidate features were the bottleneck: with them f_phi reached 61% on unseen
     paint-block rows and chose among the three "place white block in <colour> bowl" candidates at
     chance, because their pooled features are nearly identical (cosine ~0.97).
+
+    Without `goal_context` a candidate is read alone (`<bos> <sep> candidate`) and every goal's features are
+    zeros: an f_phi that sees only the image and the candidate, which cannot tell one goal from another.
     """
 
     CANDIDATE_WORDS = 12
 
-    def __init__(self, lm: LanguageModel):
-        self.lm, self.goals, self.pairs = lm, {}, {}
+    def __init__(self, lm: LanguageModel, goal_context: bool = True):
+        self.lm, self.goal_context, self.goals, self.pairs = lm, goal_context, {}, {}
         self.goal_dim, self.candidate_dim = 2 * lm.cfg.dim, self.CANDIDATE_WORDS * lm.cfg.dim
+
+    @classmethod
+    def of(cls, model: nn.Module, lm: LanguageModel) -> "TextFeatures":
+        """The text features f_phi `model` was trained on."""
+        return cls(lm, model.cfg.goal_context)
 
     def __call__(self, goals: list[str]) -> torch.Tensor:
         """(N, dim) goal features."""
+        if not self.goal_context:
+            return torch.zeros(len(goals), self.goal_dim)
         missing = [t for t in dict.fromkeys(goals) if t not in self.goals]
         if missing:
             feats = torch.cat([self.lm.encode_text(missing), self.lm.encode_summary(missing)], dim=1)
@@ -185,7 +197,9 @@ class TextFeatures:
         return torch.stack([self.goals[t] for t in goals])
 
     def candidates(self, goals: list[str], candidates: list[list[str]]) -> torch.Tensor:
-        """(N, M, dim) features of each goal's M candidates, read in the goal's context."""
+        """(N, M, dim) features of each goal's M candidates, read in the goal's context (if `goal_context`)."""
+        if not self.goal_context:
+            goals = [""] * len(goals)
         for goal, cands in zip(goals, candidates):
             missing = [w for w in dict.fromkeys(cands) if (goal, w) not in self.pairs]
             if missing:
@@ -205,7 +219,7 @@ def train_classifier(cfg: ClassifierConfig, lm: LanguageModel, minutes: float | 
                      cache: ArtifactCache | None = None) -> TrainResult:
     """Train (or resume / load) f_phi on D_classify of `cfg.train_tasks` seen tasks, the LM frozen."""
     torch.manual_seed(cfg.seed)
-    text = TextFeatures(lm)
+    text = TextFeatures(lm, cfg.goal_context)
     model = make_classifier(cfg, text.goal_dim, text.candidate_dim)
 
     def make_loss(_):

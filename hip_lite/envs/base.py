@@ -95,18 +95,17 @@ def check_split(split: str) -> None:
         raise ValueError(f"unknown split {split!r}; valid splits: {', '.join(SPLITS)}")
 
 
-class TabletopEnv(abc.ABC):
-    """One PyBullet world (`p.DIRECT`): table, xArm6 with suction, a fixed camera, a task's objects."""
+class BulletWorld(abc.ABC):
+    """One PyBullet world (`p.DIRECT`): table, xArm6 with suction and a camera; what is on the table is the
+    subclass's (a domain's task: `TabletopEnv`; a pretraining corpus scene: `envs.corpus`)."""
 
     suction_stroke = 0.0   # a rigid cup; domains of the calibrated scene mount a compliant one (hip_lite.core.scene)
 
-    def __init__(self, domain: Domain, camera: Camera = Camera(), meshes: bool = False):
-        self.domain = domain
+    def __init__(self, camera: Camera = Camera(), meshes: bool = False):
         self.camera = camera
         self.meshes = meshes
         self.client = p.connect(p.DIRECT)
         self._finalizer = weakref.finalize(self, p.disconnect, self.client)  # no leaked clients
-        self.task = None
         self.robot: XArm6 | None = None
 
     # --- lifecycle ---------------------------------------------------------------------------
@@ -120,20 +119,20 @@ class TabletopEnv(abc.ABC):
     def __exit__(self, *exc):
         self.close()
 
-    def reset(self, task) -> np.ndarray:
-        """Rebuild the world for `task`; returns the first observation."""
+    def reset_world(self, table_color=TABLE_COLOR) -> None:
+        """An empty table and the robot at its rest pose."""
         c = self.client
         p.resetSimulation(physicsClientId=c)
         p.setGravity(0, 0, -9.81, physicsClientId=c)
         p.setTimeStep(1.0 / PHYSICS_HZ, physicsClientId=c)
-        self.table = self.add_box((1.2, 1.4, 0.02), (0.3, 0.0, -0.01), TABLE_COLOR, mass=0.0)
+        self.table = self.add_box((1.2, 1.4, 0.02), (0.3, 0.0, -0.01), table_color, mass=0.0)
         self.robot = XArm6(c, meshes=self.meshes, suction_stroke=self.suction_stroke)
         self.robot.set_joint_angles(self.home_joints())
-        self.task = task
-        self.build_scene(task)
-        for _ in range(PHYSICS_HZ // 4):  # let objects settle
-            p.stepSimulation(physicsClientId=c)
-        return self.observe()
+
+    def settle(self, seconds: float = 0.25) -> None:
+        """Let the objects come to rest (no control, no frames)."""
+        for _ in range(int(PHYSICS_HZ * seconds)):
+            p.stepSimulation(physicsClientId=self.client)
 
     def home_joints(self) -> np.ndarray:
         """The arm's rest pose: tip above the middle of the workspace, pointing down."""
@@ -213,17 +212,34 @@ class TabletopEnv(abc.ABC):
         """Recolour a body's base visual."""
         p.changeVisualShape(body, -1, rgbaColor=color, physicsClientId=self.client)
 
-    # --- what each domain provides ---------------------------------------------------------------
-    @abc.abstractmethod
-    def build_scene(self, task) -> None:
-        """Create the task's objects."""
-
     @abc.abstractmethod
     def graspable_bodies(self) -> list[int]:
         """Bodies the suction cup may attach to."""
 
     def after_step(self) -> None:
-        """Domain rules applied after every control step (e.g. painting)."""
+        """Rules applied after every control step (e.g. a domain's painting)."""
+
+
+class TabletopEnv(BulletWorld):
+    """A domain's world: the table set for one of its tasks, and the task's success, plan and subgoals."""
+
+    def __init__(self, domain: Domain, camera: Camera = Camera(), meshes: bool = False):
+        super().__init__(camera, meshes)
+        self.domain = domain
+        self.task = None
+
+    def reset(self, task) -> np.ndarray:
+        """Rebuild the world for `task`; returns the first observation."""
+        self.reset_world()
+        self.task = task
+        self.build_scene(task)
+        self.settle()
+        return self.observe()
+
+    # --- what each domain provides ---------------------------------------------------------------
+    @abc.abstractmethod
+    def build_scene(self, task) -> None:
+        """Create the task's objects."""
 
     @abc.abstractmethod
     def success(self) -> float:

@@ -25,9 +25,9 @@ from hip_lite.envs.robot import actions_from_states
 
 # What an oracle dataset is built by (its cache entries' code version): the simulator's modules and the
 # scene's sizes (core/scene.py), not the per-domain model settings beside them (envs/__init__.py,
-# envs/settings.py), which a model's budget changes
+# envs/settings.py), which a model's budget changes, nor the pretraining corpus (envs/corpus.py)
 CODE = tuple(sorted(str(path.relative_to(PACKAGE_DIR)) for path in (PACKAGE_DIR / "envs").glob("*.py")
-                    if path.name not in ("__init__.py", "settings.py"))) + ("core/scene.py",)
+                    if path.name not in ("__init__.py", "settings.py", "corpus.py"))) + ("core/scene.py",)
 
 
 @dataclass(frozen=True)

@@ -105,6 +105,13 @@ def _action_diffuser(env: str, scale: str) -> tuple[TrainedModel, tuple]:
     return action_diffuser.MODEL, (_released_lm(),)
 
 
+def _saycan(env: str, scale: str) -> tuple[TrainedModel, tuple]:
+    """Table 1's SayCan skill reads w through the same frozen text encoder as the video models."""
+    from hip_lite.baselines import saycan   # lazy: this baseline only (above)
+
+    return saycan.MODEL, (_released_lm(),)
+
+
 TRAINABLE = {
     "language-model": _language_model,
     "subgoal-classifier": _subgoal_classifier,
@@ -118,6 +125,7 @@ TRAINABLE = {
     "gato": _gato,
     "trajectory-transformer": _trajectory_transformer,
     "action-diffuser": _action_diffuser,
+    "saycan": _saycan,
 }
 
 

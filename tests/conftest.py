@@ -28,3 +28,29 @@ def isolated_outputs(tmp_path, monkeypatch):
     for var, sub in (("HIP_LITE_CACHE", "cache"), ("HIP_LITE_RUNS", "runs"), ("HIP_LITE_WEIGHTS", "weights")):
         monkeypatch.setenv(var, str(tmp_path / sub))
     return tmp_path
+
+
+def weights_with_only_the_lm(folder):
+    """A weights folder holding the released LM alone (what the baselines read w through)."""
+    import shutil
+
+    from hip_lite import PACKAGE_DIR
+
+    folder.mkdir()
+    for path in (PACKAGE_DIR / "weights").glob("language_model.*"):
+        shutil.copy(path, folder)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def ci_runs(tmp_path_factory):
+    """The artifact cache the baselines' ci runs train into, and weights with nothing released but the LM
+    (per test module: the variables are restored after it)."""
+    root = tmp_path_factory.mktemp("baselines")
+    weights_with_only_the_lm(root / "weights")
+    patch = pytest.MonkeyPatch()
+    for var, value in (("HIP_LITE_CACHE", root / "cache"), ("HIP_LITE_WEIGHTS", root / "weights"),
+                       ("HIP_LITE_PROGRESS", "0")):
+        patch.setenv(var, str(value))
+    yield root
+    patch.undo()

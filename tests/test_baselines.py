@@ -5,13 +5,12 @@ The baselines are not released yet, so these tests run their ci runs: a cache an
 their own, holding only the released LM that the baselines read w through.
 """
 import json
-import shutil
 
 import numpy as np
 import pytest
 import torch
 
-from hip_lite import PACKAGE_DIR, cli
+from hip_lite import cli
 from hip_lite.baselines import action_diffuser, gato, trajectory_transformer, transformer_bc
 from hip_lite.baselines.demonstrations import action_errors, action_sequences, load_demonstrations
 from hip_lite.core.timing import Timer
@@ -20,26 +19,6 @@ from hip_lite.envs import DOMAINS
 from hip_lite.models import TRAINABLE, train_model
 from hip_lite.planners import PLANNERS, ClosedLoopPlan, make_planner
 from hip_lite.task import language
-
-
-def weights_with_only_the_lm(folder):
-    folder.mkdir()
-    for path in (PACKAGE_DIR / "weights").glob("language_model.*"):
-        shutil.copy(path, folder)
-    return folder
-
-
-@pytest.fixture(scope="module")
-def ci_runs(tmp_path_factory):
-    """The artifact cache the ci runs train into, and weights with nothing released but the LM."""
-    root = tmp_path_factory.mktemp("baselines")
-    weights_with_only_the_lm(root / "weights")
-    patch = pytest.MonkeyPatch()
-    for var, value in (("HIP_LITE_CACHE", root / "cache"), ("HIP_LITE_WEIGHTS", root / "weights"),
-                       ("HIP_LITE_PROGRESS", "0")):
-        patch.setenv(var, str(value))
-    yield root
-    patch.undo()
 
 
 BASELINES = {   # train name -> (its config, its network, its policy)
@@ -232,7 +211,8 @@ def test_the_data_budget_is_read_from_the_released_records(isolated_outputs):
                                                              "examples_drawn": 512000, "training_minutes": 10.0}
     rows = {r["model"]: r["budget"] for r in budgets.budget_rows("kitchen-tasks")}
     assert rows["gato"]["steps"] == 8000 and rows["transformer-bc"] is None   # not released here
-    assert set(budgets.BASELINES) <= set(rows) and len(rows) == len(budgets.BASELINES) + len(budgets.HIP_MODELS)
+    assert set(budgets.BASELINES) - {"saycan"} == set(rows) - set(budgets.HIP_MODELS.values())   # not on kitchen-tasks
+    assert "saycan" in {r["model"] for r in budgets.budget_rows("paint-block")}
     lines = budgets.budget_lines(budgets.budget_rows("kitchen-tasks"))
     assert "512,000" in next(l for l in lines if l.startswith("gato")) and "not released yet" in lines[-1]
 

@@ -38,6 +38,7 @@ class Domain(abc.ABC):
     name: str
     num_candidates: int          # M, the number of subgoal candidates the LM proposes
     max_subgoals: int            # episode budget in subgoals
+    carry_z: float               # the height (m) at which the oracle's cup carries an object
     subgoal_words: tuple[str, ...] = ()   # the subgoal grammar's own words; the rest a subgoal copies from its goal
     starts_partly_done: bool = False      # success() can be above 0 before the robot moves (a floor to show beside it)
 

@@ -5,6 +5,9 @@ import numpy as np
 from hip_lite.envs.bullet import p
 
 
+NEAR, FAR = 0.05, 5.0   # the clipping planes (m)
+
+
 @dataclass(frozen=True)
 class Camera:
     height: int = 48
@@ -16,7 +19,7 @@ class Camera:
     def matrices(self):
         """PyBullet view and projection matrices."""
         view = p.computeViewMatrix(self.eye, self.target, (0, 0, 1))
-        proj = p.computeProjectionMatrixFOV(self.fov_deg, self.width / self.height, 0.05, 5.0)
+        proj = p.computeProjectionMatrixFOV(self.fov_deg, self.width / self.height, NEAR, FAR)
         return view, proj
 
     def render(self, client: int) -> np.ndarray:
@@ -27,6 +30,26 @@ class Camera:
                                             renderer=p.ER_TINY_RENDERER,
                                             flags=p.ER_NO_SEGMENTATION_MASK, physicsClientId=client)
         return np.asarray(rgba, dtype=np.uint8).reshape(self.height, self.width, 4)[..., :3].copy()
+
+    def render_depth(self, client: int) -> np.ndarray:
+        """(H, W) float32: the distance along the view axis (m) of what each pixel sees: the depth half of
+        an RGB-D camera, for planners that are given one (SayCan's motion planner, as in the paper)."""
+        view, proj = self.matrices()
+        _, _, _, depth, _ = p.getCameraImage(self.width, self.height, view, proj, renderer=p.ER_TINY_RENDERER,
+                                             flags=p.ER_NO_SEGMENTATION_MASK, physicsClientId=client)
+        buffer = np.asarray(depth, dtype=np.float64).reshape(self.height, self.width)
+        return (FAR * NEAR / (FAR - (FAR - NEAR) * buffer)).astype(np.float32)
+
+    def unproject(self, col: float, row: float, depth: float) -> np.ndarray:
+        """The world point (3,) that pixel (column, row) sees at view-axis distance `depth` (`render_depth`):
+        the inverse of `project`."""
+        view, proj = (np.array(m).reshape(4, 4).T for m in self.matrices())
+        ndc_xy = np.array([2 * col / self.width - 1, 1 - 2 * row / self.height])
+        # a point at distance d along the view axis has clip w = d, so its clip coordinates follow from ndc
+        clip_z = (proj[2, 2] * -depth + proj[2, 3])
+        clip = np.array([ndc_xy[0] * depth, ndc_xy[1] * depth, clip_z, depth])
+        world = np.linalg.inv(proj @ view) @ clip
+        return world[:3] / world[3]
 
     def project(self, point) -> tuple[float, float]:
         """Pixel (column, row) of a world point: used to check what 'left' means on screen."""

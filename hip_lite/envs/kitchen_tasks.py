@@ -91,6 +91,7 @@ class KitchenTasks(Domain):
     name = "kitchen-tasks"
     num_candidates = 4
     max_subgoals = 6
+    carry_z = HOVER_Z
     starts_partly_done = True      # a subtask that starts done counts (P_COMPLETED)
 
     def sample_task(self, rng: np.random.Generator, split: str) -> KitchenTask:

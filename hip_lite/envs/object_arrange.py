@@ -77,6 +77,7 @@ class ObjectArrange(Domain):
     num_candidates = 8   # every subgoal a text-only planner can name: 4 targets x {blue, brown} box
     subgoal_words = ("place", "in", "blue", "brown", "box")
     max_subgoals = 8
+    carry_z = HOVER_Z
 
     def sample_task(self, rng: np.random.Generator, split: str) -> ObjectArrangeTask:
         check_split(split)

@@ -79,6 +79,7 @@ class PaintBlock(Domain):
     num_candidates = 6
     subgoal_words = ("place", "white", "block", "in", "on", "left", "right", "of", "bowl", "brown", "box")
     max_subgoals = 9
+    carry_z = HOVER_Z
 
     def sample_task(self, rng: np.random.Generator, split: str) -> PaintBlockTask:
         check_split(split)

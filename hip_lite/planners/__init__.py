@@ -37,6 +37,13 @@ def _policy(baseline: str):
     return make
 
 
+def _saycan(env: str, scale: str) -> Planner:
+    """SayCan (Table 1): the LM's candidates weighed by a pick-and-place skill's affordance (planners.saycan)."""
+    from hip_lite.planners.saycan import SayCanPlanner   # lazy: torch and the LM
+
+    return SayCanPlanner(env, scale)
+
+
 PLANNERS = {
     "oracle": _oracle,
     "replay-resnet": _replay("resnet"),
@@ -50,6 +57,7 @@ PLANNERS = {
     "gato": _policy("gato"),
     "trajectory-transformer": _policy("trajectory-transformer"),
     "action-diffuser": _policy("action-diffuser"),
+    "saycan": _saycan,
 }
 
 

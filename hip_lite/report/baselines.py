@@ -7,11 +7,18 @@ table is what the shipped weights saw, not what a config says they would.
 """
 from __future__ import annotations
 
-from hip_lite.baselines import action_diffuser, gato, trajectory_transformer, transformer_bc
+from hip_lite.baselines import action_diffuser, gato, saycan, trajectory_transformer, transformer_bc
 from hip_lite.core.weights import WeightsError, weights_info
 
-# the oracle-subgoal policies of Table 1 by planner (and `train`) name; UniPi and SayCan are not built yet
-BASELINES = {m.MODEL.name: m.MODEL for m in (transformer_bc, gato, trajectory_transformer, action_diffuser)}
+# Table 1's baselines by planner (and `train`) name: the four oracle-subgoal policies, and SayCan; UniPi is not
+# built yet
+BASELINES = {m.MODEL.name: m.MODEL for m in (transformer_bc, gato, trajectory_transformer, action_diffuser, saycan)}
+ONLY_ON = {"saycan": saycan.DOMAINS}   # the paper runs SayCan where its pick-and-place primitive exists
+
+
+def runs_on(name: str, env: str) -> bool:
+    """Whether baseline `name` is run on domain `env` (as in the paper)."""
+    return env in ONLY_ON.get(name, (env,))
 # what HiP's levels are trained on, by the weights name of the model that learns it
 HIP_MODELS = {"video_diffusion-{env}": "HiP: video model (D_video)",
               "inverse_dynamics-{env}-resnet": "HiP: inverse dynamics (D_inv)",
@@ -37,7 +44,7 @@ def training_budget(weights: str) -> dict | None:
 def budget_rows(env: str) -> list[dict]:
     """`training_budget` of HiP's three learnt levels and of each baseline on `env` (budget None: not released)."""
     named = [(label, pattern.format(env=env)) for pattern, label in HIP_MODELS.items()]
-    named += [(name, model.weights_name(env)) for name, model in BASELINES.items()]
+    named += [(name, model.weights_name(env)) for name, model in BASELINES.items() if runs_on(name, env)]
     return [{"model": label, "weights": weights, "budget": training_budget(weights)} for label, weights in named]
 
 

@@ -42,8 +42,8 @@ PLACE_MARGIN = 0.004          # the oracle's: the cup lets go this high above wh
 class SayCanConfig:
     env: str = "paint-block"
     train_tasks: int = 1000    # the same demonstrations as HiP's levels and the other baselines
-    width: int = 32            # channels of the network's first stage (x2, x4 below)
-    steps: int = 4000
+    width: int = 16            # channels of the network's first stage (x2, x4 below)
+    steps: int = 3000
     batch_size: int = 32
     lr: float = 1e-3
     weight_decay: float = 1e-4
@@ -61,20 +61,22 @@ def _block(c_in: int, c_out: int, stride: int = 1) -> nn.Sequential:
 class AffordanceNet(nn.Module):
     """(frame, w's word states) -> pick and place logits over the frame's pixels (B, 2, H, W).
 
-    A small U-Net (48x64 -> 24x32 -> 12x16 and back, with skips); the words enter twice, pooled by two learned
-    queries (one reads what to pick, one where to place) and mixed into every stage by FiLM (CLIPort fuses
-    its language features into the decoder the same way)."""
+    A small U-Net: one convolution at full resolution, two blocks down (24x32, 12x16), one back up, and at full
+    resolution again two convolutions to the logits (0.4 CPU-s per step of 32 at width 16, 1.1 at width 32:
+    measured on this machine). The words enter pooled by two learned queries (one reads what to pick, one where to
+    place) and are mixed into every stage by FiLM (CLIPort fuses its language features into its decoder the
+    same way)."""
 
     def __init__(self, cfg: SayCanConfig, text_dim: int):
         super().__init__()
         self.cfg, w = cfg, cfg.width
         self.queries = nn.Parameter(torch.randn(2, text_dim) * text_dim ** -0.5)
-        self.down = nn.ModuleList([_block(5, w), _block(w, 2 * w, 2), _block(2 * w, 4 * w, 2)])
-        self.up = nn.ModuleList([_block(6 * w, 2 * w), _block(3 * w, w)])
-        widths = [w, 2 * w, 4 * w, 2 * w, w]
-        self.film = nn.Linear(2 * text_dim, 2 * sum(widths))
-        self.widths = widths
-        self.head = nn.Conv2d(w, 2, 1)
+        self.stem = nn.Sequential(nn.Conv2d(5, w, 3, 1, 1), nn.SiLU())
+        self.down = nn.ModuleList([_block(w, 2 * w, 2), _block(2 * w, 4 * w, 2)])
+        self.up = _block(6 * w, 2 * w)
+        self.widths = [w, 2 * w, 4 * w, 2 * w]
+        self.film = nn.Linear(2 * text_dim, 2 * sum(self.widths))
+        self.head = nn.Sequential(nn.Conv2d(3 * w, w, 3, 1, 1), nn.SiLU(), nn.Conv2d(w, 2, 1))
 
     def text(self, words: torch.Tensor, word_mask: torch.Tensor) -> torch.Tensor:
         """(B, 2*text_dim): the words pooled by the pick query and by the place query."""
@@ -93,14 +95,11 @@ class AffordanceNet(nn.Module):
             gamma, beta = films[k].chunk(2, dim=1)
             return h * (1 + gamma[..., None, None]) + beta[..., None, None]
 
-        skips = []
-        for k, block in enumerate(self.down):
-            x = modulate(block(x), k)
-            skips.append(x)
-        for k, block in enumerate(self.up):
-            x = F.interpolate(x, scale_factor=2, mode="nearest")
-            x = modulate(block(torch.cat([x, skips[-2 - k]], 1)), 3 + k)
-        return self.head(x)
+        full = modulate(self.stem(x), 0)
+        half = modulate(self.down[0](full), 1)
+        quarter = modulate(self.down[1](half), 2)
+        half = modulate(self.up(torch.cat([F.interpolate(quarter, scale_factor=2, mode="nearest"), half], 1)), 3)
+        return self.head(torch.cat([F.interpolate(half, scale_factor=2, mode="nearest"), full], 1))
 
 
 def pixel_of(camera: Camera, point) -> int:

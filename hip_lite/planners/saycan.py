@@ -31,9 +31,16 @@ class SayCanPlanner(Planner):
         self.skill = saycan.load_skill(env, scale)
         self.carry_z = get_domain(env).carry_z
 
+    def reset(self, env, task, goal: str) -> None:
+        super().reset(env, task, goal)
+        self.executed: list[str] = []
+
     def plan(self, obs: np.ndarray, timer: Timer) -> SubgoalPlan | None:
         with timer("candidate_generation"):
             proposals = self.proposer.most_likely(self.goal, self.M)
+            # SayCan's LLM reads the steps already taken, so it does not propose them again; ours reads the goal
+            # alone, so the executed steps are left out here (all of them once nothing else is left)
+            proposals = [c for c in proposals if c[0] not in self.executed] or proposals
         if not proposals:
             return None
         candidates, log_p = [w for w, _ in proposals], np.array([s for _, s in proposals])
@@ -41,6 +48,7 @@ class SayCanPlanner(Planner):
             logits = self.skill.heatmaps(obs, candidates)
             scores = log_p + self.skill.affordances(logits)
         best = int(np.argmax(scores))
+        self.executed.append(candidates[best])
         with timer("action_planning"):
             actions = scripted_motion(self.env, logits[best].argmax(-1).numpy(), self.carry_z)
         return SubgoalPlan(candidates[best], actions, info={"candidates": candidates, "scores": scores.tolist(),

@@ -21,6 +21,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from hip_lite.action.encoders import to_float_images
 from hip_lite.baselines import recipe
 from hip_lite.core.cache import ArtifactCache
 from hip_lite.core.release import TrainedModel
@@ -29,7 +30,6 @@ from hip_lite.core.training import TrainResult, train_resumable
 from hip_lite.envs.base import Waypoint
 from hip_lite.envs.camera import Camera
 from hip_lite.envs.datasets import load_dataset
-from hip_lite.action.encoders import to_float_images
 from hip_lite.envs.robot import N_JOINTS
 from hip_lite.visual.grounding import kinematics
 
@@ -119,7 +119,8 @@ def skill_labels(env: str, states: np.ndarray) -> np.ndarray:
             on = np.flatnonzero(trajectory[:, N_JOINTS] > 0.5)
             if len(on) == 0:
                 continue
-            pick, release = (world.robot.fk_tip(trajectory[i, :N_JOINTS]) for i in (on[0], min(on[-1] + 1, len(trajectory) - 1)))
+            released = min(on[-1] + 1, len(trajectory) - 1)      # the first state with the suction off again
+            pick, release = (world.robot.fk_tip(trajectory[i, :N_JOINTS]) for i in (on[0], released))
             surface = release - np.array([0.0, 0.0, max(pick[2], 0.0) + PLACE_MARGIN])
             labels[n] = [pixel_of(world.camera, pick), pixel_of(world.camera, surface)]
     return labels

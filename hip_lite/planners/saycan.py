@@ -55,7 +55,6 @@ class SayCanPlanner(Planner):
                                                             "lm_log_p": log_p.tolist()})
 
 
-
 def scripted_motion(env, pixels: np.ndarray, carry_z: float) -> np.ndarray:
     """The skill's motion planner: the depth at the pick and place pixels (flat indices) as table points, then
     the oracle's pick-and-place waypoints through them as T-1 actions."""

@@ -16,13 +16,15 @@ BASELINES = {m.MODEL.name: m.MODEL for m in (transformer_bc, gato, trajectory_tr
 ONLY_ON = {"saycan": saycan.DOMAINS}   # the paper runs SayCan where its pick-and-place primitive exists
 
 
-def runs_on(name: str, env: str) -> bool:
-    """Whether baseline `name` is run on domain `env` (as in the paper)."""
-    return env in ONLY_ON.get(name, (env,))
 # what HiP's levels are trained on, by the weights name of the model that learns it
 HIP_MODELS = {"video_diffusion-{env}": "HiP: video model (D_video)",
               "inverse_dynamics-{env}-resnet": "HiP: inverse dynamics (D_inv)",
               "subgoal_classifier-{env}": "HiP: f_phi (D_classify)"}
+
+
+def runs_on(name: str, env: str) -> bool:
+    """Whether baseline `name` is run on domain `env` (as in the paper)."""
+    return env in ONLY_ON.get(name, (env,))
 
 
 def training_budget(weights: str) -> dict | None:

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from conftest import weights_with_only_the_lm
 from hip_lite import cli
 from hip_lite.baselines import action_diffuser, gato, trajectory_transformer, transformer_bc
 from hip_lite.baselines.demonstrations import action_errors, action_sequences, load_demonstrations

@@ -22,22 +22,24 @@ class Camera:
         proj = p.computeProjectionMatrixFOV(self.fov_deg, self.width / self.height, NEAR, FAR)
         return view, proj
 
+    def _capture(self, client: int) -> tuple:
+        """PyBullet's TinyRenderer image of the scene: (rgba, depth buffer), flat."""
+        view, proj = self.matrices()
+        _, _, rgba, depth, _ = p.getCameraImage(self.width, self.height, view, proj, shadow=0,
+                                                lightDirection=(0.4, -0.3, 1.0),
+                                                renderer=p.ER_TINY_RENDERER,
+                                                flags=p.ER_NO_SEGMENTATION_MASK, physicsClientId=client)
+        return rgba, depth
+
     def render(self, client: int) -> np.ndarray:
         """An (H, W, 3) uint8 image of the scene."""
-        view, proj = self.matrices()
-        _, _, rgba, _, _ = p.getCameraImage(self.width, self.height, view, proj, shadow=0,
-                                            lightDirection=(0.4, -0.3, 1.0),
-                                            renderer=p.ER_TINY_RENDERER,
-                                            flags=p.ER_NO_SEGMENTATION_MASK, physicsClientId=client)
+        rgba = self._capture(client)[0]
         return np.asarray(rgba, dtype=np.uint8).reshape(self.height, self.width, 4)[..., :3].copy()
 
     def render_depth(self, client: int) -> np.ndarray:
         """(H, W) float32: the distance along the view axis (m) of what each pixel sees: the depth half of
         an RGB-D camera, for planners that are given one (SayCan's motion planner, as in the paper)."""
-        view, proj = self.matrices()
-        _, _, _, depth, _ = p.getCameraImage(self.width, self.height, view, proj, renderer=p.ER_TINY_RENDERER,
-                                             flags=p.ER_NO_SEGMENTATION_MASK, physicsClientId=client)
-        buffer = np.asarray(depth, dtype=np.float64).reshape(self.height, self.width)
+        buffer = np.asarray(self._capture(client)[1], dtype=np.float64).reshape(self.height, self.width)
         return (FAR * NEAR / (FAR - (FAR - NEAR) * buffer)).astype(np.float32)
 
     def unproject(self, col: float, row: float, depth: float) -> np.ndarray:

@@ -32,6 +32,7 @@ from hip_lite.envs.base import BulletWorld, Waypoint
 from hip_lite.envs.bullet import p
 from hip_lite.envs.camera import Camera
 from hip_lite.envs.clips import execute_recorded
+from hip_lite.envs.datasets import frames_complete, write_joined
 from hip_lite.envs.oracle import waypoint_states
 from hip_lite.envs.robot import actions_from_states
 
@@ -203,7 +204,7 @@ def corpus_clip(world: CorpusWorld, scene: CorpusScene, T: int) -> tuple[np.ndar
 # full: at least 5 times the largest domain's D_video (paint-block's 1,000 train tasks give 4,709 clips)
 CORPUS_CLIPS = {"ci": 48, "full": 25_000}
 SHARD_CLIPS = 2_500           # clips per cached shard (~370 MB of frames)
-CODE = ("envs/corpus.py", "envs/base.py", "envs/robot.py", "envs/camera.py", "envs/oracle.py", "envs/clips.py",
+CODE = ("envs/corpus.py", "envs/datasets.py", "envs/base.py", "envs/robot.py", "envs/camera.py", "envs/oracle.py", "envs/clips.py",
         "envs/object_catalogue.py")
 
 
@@ -255,13 +256,8 @@ def load_corpus(n_clips: int, seed: int = 0, T: int = FRAMES_PER_SUBGOAL, worker
     key = {"seed": seed, "T": T, "clips": n_clips}
     path = cache.path("corpus", key, code).with_suffix(".frames")
     shape = (n_clips,) + shards[0].frames.shape[1:]
-    if not (path.exists() and path.stat().st_size == int(np.prod(shape))):
-        tmp = path.with_suffix(".frames.tmp")
-        tmp.parent.mkdir(parents=True, exist_ok=True)
-        with open(tmp, "wb") as out:
-            for shard in shards:
-                out.write(np.ascontiguousarray(shard.frames).tobytes())
-        tmp.replace(path)
+    if not frames_complete(path, shape):
+        write_joined(path, [shard.frames for shard in shards])
     return Corpus(np.memmap(path, dtype=np.uint8, mode="r", shape=shape), np.concatenate([s.states for s in shards]),
                   [c for s in shards for c in s.captions], [m for s in shards for m in s.motions],
                   sum(s.seconds for s in shards))

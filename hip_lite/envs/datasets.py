@@ -186,7 +186,7 @@ def _large_dataset(config: DatasetConfig, workers: int, cache: ArtifactCache) ->
     key, code = asdict(config), source_hash(*CODE)
     frames_path = cache.path("oracle_dataset", key, code).with_suffix(".frames")
     meta = cache.load("oracle_dataset", key, code)
-    if meta is None or not _frames_complete(frames_path, meta["shape"]):
+    if meta is None or not frames_complete(frames_path, meta["shape"]):
         meta = _build_large(config, workers, cache, frames_path)
         cache.save("oracle_dataset", key, code, meta)
     data = meta["dataset"]
@@ -194,7 +194,18 @@ def _large_dataset(config: DatasetConfig, workers: int, cache: ArtifactCache) ->
     return data
 
 
-def _frames_complete(path, shape) -> bool:
+def write_joined(path, arrays) -> None:
+    """Write `arrays` one after another into the raw file `path` (atomically: a temporary file, then renamed),
+    for a memory map over all of them."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.parent.mkdir(parents=True, exist_ok=True)
+    with open(tmp, "wb") as out:
+        for a in arrays:
+            out.write(np.ascontiguousarray(a).tobytes())
+    tmp.replace(path)
+
+
+def frames_complete(path, shape) -> bool:
     return path.exists() and path.stat().st_size == int(np.prod(shape))
 
 
@@ -204,11 +215,7 @@ def _build_large(config: DatasetConfig, workers: int, cache: ArtifactCache, fram
     tasks = list(enumerate(domain.sample_tasks(config.split, config.n_tasks, config.seed, purpose="train")))
     shards = [_shard(config, k, tasks[start:start + SHARD_TASKS], workers, cache)
               for k, start in enumerate(range(0, len(tasks), SHARD_TASKS))]
-    tmp = frames_path.with_suffix(".frames.tmp")
-    with open(tmp, "wb") as out:
-        for shard in shards:
-            out.write(np.ascontiguousarray(shard.frames).tobytes())
-    tmp.replace(frames_path)
+    write_joined(frames_path, [shard.frames for shard in shards])
     joined = OracleDataset(config, None, np.concatenate([s.states for s in shards]),
                            [w for s in shards for w in s.subgoals], [g for s in shards for g in s.goals],
                            np.concatenate([s.task_index for s in shards]), [c for s in shards for c in s.candidates],

@@ -212,6 +212,22 @@ def test_ctrl_c_during_evaluate_is_one_line_from_the_whole_process_group(tmp_pat
     assert one_line(stderr) == "interrupted: nothing was written; rerun the command to evaluate"
 
 
+def _progress_lock_kind(_) -> str:
+    """Worker: the kind of lock a progress bar takes here (tqdm's default makes a named semaphore)."""
+    from tqdm.auto import tqdm
+
+    list(tqdm(range(2), disable=True))
+    return type(getattr(tqdm.get_lock(), "mp_lock", tqdm.get_lock())).__module__
+
+
+def test_pool_workers_make_no_semaphore_an_interrupt_would_leak():
+    """A terminated worker cannot unregister a named semaphore; the resource tracker then warns of a
+    leak on the terminal, below the interrupt's one line (a CI run of the test above saw it)."""
+    from hip_lite.core.parallel import parallel_map
+
+    assert "multiprocessing" not in " ".join(parallel_map(_progress_lock_kind, [0, 1], workers=2))
+
+
 def test_ctrl_c_during_reproduce_keeps_the_previous_notebook(tmp_path):
     out = tmp_path / "notebooks"
     out.mkdir()

@@ -45,8 +45,13 @@ def _sigint_ignored():
 
 
 def _one_thread_each() -> None:
-    """Workers share the cores: several multi-threaded torch processes on 2 cores spin-wait badly."""
+    """Workers share the cores: several multi-threaded torch processes on 2 cores spin-wait badly.
+
+    A worker's progress bars take a thread lock, not tqdm's default multiprocessing one: a pool stopped
+    by Ctrl-C terminates its workers, and each named semaphore a worker made would outlive it, for the
+    resource tracker to report as leaked on the terminal below the one line an interrupt prints."""
     os.environ["OMP_NUM_THREADS"] = "1"
+    tqdm.set_lock(threading.RLock())
     try:
         import torch   # lazy: a simulator-only worker may run without it
     except ImportError:

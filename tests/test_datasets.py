@@ -64,7 +64,7 @@ def test_a_large_dataset_is_built_in_shards_with_its_frames_on_disk(tmp_path, mo
 def test_another_valid_order_is_a_valid_next_step_and_a_wrong_step_is_not(tmp_path, paint_block):
     """valid_next_steps: the row's own subgoal is valid; painting the other missing colour first is too
     (the oracle still completes the task); a subgoal outside the plan, or the last build step first, is not."""
-    from hip_lite.task.next_steps import valid_next_steps
+    from hip_lite.envs.datasets import valid_next_steps
     data = load_dataset("paint-block", 6, cache=ArtifactCache(tmp_path))
     tasks = paint_block.sample_tasks("seen", 6, 0, purpose="train")
     i = next(i for i in range(len(data)) if data.task_index[i] != data.task_index[i - 1] and
@@ -82,13 +82,3 @@ def test_another_valid_order_is_a_valid_next_step_and_a_wrong_step_is_not(tmp_pa
         verdicts.append(bool(valid_next_steps(data, chosen)[i]))
     assert verdicts == [True, False, False], list(zip(choices, verdicts))
     assert valid_next_steps(data, list(data.subgoals)).all()
-
-
-def test_valid_candidates_judge_every_candidate_as_valid_next_steps_judges_one(tmp_path):
-    from hip_lite.task.next_steps import valid_candidates, valid_next_steps
-    data = load_dataset("paint-block", 2, cache=ArtifactCache(tmp_path))
-    mask = valid_candidates(data, cache=ArtifactCache(tmp_path))
-    assert mask.shape == (len(data), len(data.candidates[0])) and mask[np.arange(len(data)), data.labels].all()
-    for j in range(mask.shape[1]):
-        chosen = [cands[j] for cands in data.candidates]
-        assert np.array_equal(mask[:, j], valid_next_steps(data, chosen))

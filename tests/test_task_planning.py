@@ -181,19 +181,6 @@ def test_candidates_read_in_context_of_the_goal(small_lm):
     assert not torch.allclose(alone, small_lm.encode_in_context(swapped, [w]))   # the role changed
 
 
-def test_any_of_cross_entropy_is_cross_entropy_for_one_positive_and_credits_every_positive():
-    logits = torch.tensor([[2.0, 0.5, -1.0], [0.0, 1.0, 3.0]])
-    one = torch.tensor([[True, False, False], [False, True, False]])
-    assert torch.allclose(tp.any_of_cross_entropy(logits, one), torch.nn.functional.cross_entropy(logits, torch.tensor([0, 1])))
-    two = one | torch.tensor([[False, True, False], [False, False, True]])
-    assert tp.any_of_cross_entropy(logits, two) < tp.any_of_cross_entropy(logits, one)
-
-
-def test_unknown_label_is_named(small_lm):
-    with pytest.raises(ValueError, match="oracle, valid"):
-        tp.train_classifier(replace(tp.classifier_config("paint-block", "ci"), label="any"), small_lm)
-
-
 def test_unknown_readout_is_named():
     with pytest.raises(ValueError, match="decoder"):
         tp.make_classifier(replace(tp.ClassifierConfig(), readout="lstm"), 16, 24)

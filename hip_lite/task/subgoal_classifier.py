@@ -24,8 +24,7 @@ from hip_lite.core.training import TrainResult, train_resumable
 from hip_lite.core.weights import fingerprint
 from hip_lite.envs import domain_settings
 from hip_lite.envs.base import words
-from hip_lite.envs.datasets import OracleDataset, load_dataset
-from hip_lite.task.next_steps import valid_candidates, valid_next_steps
+from hip_lite.envs.datasets import OracleDataset, load_dataset, valid_next_steps
 from hip_lite.task.language import LanguageModel
 from hip_lite.task.proposer import LMProposer
 from hip_lite.visual import video_autoencoder
@@ -49,14 +48,11 @@ class ClassifierConfig:
     mirror: bool = False      # also train on left-right / front-back mirror images (what is in a box survives)
     goal_context: bool = True  # read each candidate after the goal, and the goal's features (`TextFeatures`);
                                # False: the candidate alone and no goal, f_phi(x, w_j)
-    label: str = "oracle"     # what a row's training target is: "oracle", the subgoal the oracle did next
-                              # (the paper's); "valid", any candidate the oracle accepts as a next step
 
 
 # Fields added after the first f_phi releases: left out of the identity at these values, so that
 # those releases (paint-block, kitchen-tasks) still load.
-_LATER_FIELDS = {"readout": "mlp", "mirror": False, "goal_context": True, "label": "oracle"}
-LABELS = ("oracle", "valid")
+_LATER_FIELDS = {"readout": "mlp", "mirror": False, "goal_context": True}
 
 
 def classifier_config(env: str, scale: str, train_tasks: int | None = None) -> ClassifierConfig:
@@ -226,32 +222,19 @@ def train_classifier(cfg: ClassifierConfig, lm: LanguageModel, minutes: float | 
     text = TextFeatures(lm, cfg.goal_context)
     model = make_classifier(cfg, text.goal_dim, text.candidate_dim)
 
-    if cfg.label not in LABELS:
-        raise ValueError(f"unknown label {cfg.label!r}; valid labels: {', '.join(LABELS)}")
-
     def make_loss(_):
         data = load_dataset(cfg.env, cfg.train_tasks, seed=cfg.seed, workers=workers, cache=cache)
         images, goal, cand, labels = classify_tensors(data, text)
-        valid = torch.from_numpy(valid_candidates(data, workers, cache)) if cfg.label == "valid" else None
 
         def loss_fn(net, rng):
             idx = torch.from_numpy(rng.integers(0, len(labels), cfg.batch_size))
             x = mirrored(images[idx], rng) if cfg.mirror else images[idx]
-            logits = net(x, goal[idx], cand[idx])
-            if valid is None:
-                return F.cross_entropy(logits, labels[idx])
-            return any_of_cross_entropy(logits, valid[idx])
+            return F.cross_entropy(net(x, goal[idx], cand[idx]), labels[idx])
         return loss_fn
 
     identity = _identity(cfg, model, lm)
     return train_resumable("subgoal_classifier", identity, CODE_VERSION, model, make_loss, cfg.steps, cfg.lr,
                            cfg.weight_decay, cfg.seed, minutes, cache, warm_start=MODEL.warm_start(identity, cfg.env))
-
-
-def any_of_cross_entropy(logits: torch.Tensor, positives: torch.Tensor) -> torch.Tensor:
-    """-log of the softmax mass on each row's positives (B,M bool), averaged: cross-entropy when a row has
-    one positive; with several, f_phi may spread its belief over them as it likes."""
-    return (torch.logsumexp(logits, -1) - torch.logsumexp(logits.masked_fill(~positives, float("-inf")), -1)).mean()
 
 
 @torch.no_grad()
@@ -301,7 +284,7 @@ def evaluate_selection(model: nn.Module, text: TextFeatures, proposer: LMPropose
     proposals, as HiP runs (accuracy_lm; a row whose correct subgoal was not proposed counts as
     wrong); each also counting a choice right when the oracle accepts it as a valid next step
     (`accuracy_valid`, `accuracy_lm_valid`: another order of the plan, such as painting gray before green;
-    `next_steps.valid_next_steps`); plus the LM's coverage and malformed-sample rate, and the first few
+    `datasets.valid_next_steps`); plus the LM's coverage and malformed-sample rate, and the first few
     failures (choices that are not a valid next step)."""
     proposer.samples = proposer.malformed = 0
     covered, chosen_lm = [], []

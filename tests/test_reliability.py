@@ -213,11 +213,15 @@ def test_ctrl_c_during_evaluate_is_one_line_from_the_whole_process_group(tmp_pat
 
 
 def _progress_lock_kind(_) -> str:
-    """Worker: the kind of lock a progress bar takes here (tqdm's default makes a named semaphore)."""
-    from tqdm.auto import tqdm
+    """Worker: the kinds of lock progress bars take here, auto and plain (tqdm's default makes a named semaphore)."""
+    from tqdm.auto import tqdm as auto_tqdm
+    from tqdm.std import tqdm as std_tqdm
 
-    list(tqdm(range(2), disable=True))
-    return type(getattr(tqdm.get_lock(), "mp_lock", tqdm.get_lock())).__module__
+    kinds = []
+    for bar in (auto_tqdm, std_tqdm):
+        list(bar(range(2), disable=True))
+        kinds.append(type(getattr(bar.get_lock(), "mp_lock", bar.get_lock())).__module__)
+    return " ".join(kinds)
 
 
 def test_pool_workers_make_no_semaphore_an_interrupt_would_leak():

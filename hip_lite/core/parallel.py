@@ -9,6 +9,7 @@ import threading
 from typing import Callable, Iterable, TypeVar
 
 from tqdm.auto import tqdm
+from tqdm.std import tqdm as tqdm_base   # every tqdm class's base: it holds the lock they share
 
 X = TypeVar("X")
 Y = TypeVar("Y")
@@ -51,7 +52,7 @@ def _one_thread_each() -> None:
     by Ctrl-C terminates its workers, and each named semaphore a worker made would outlive it, for the
     resource tracker to report as leaked on the terminal below the one line an interrupt prints."""
     os.environ["OMP_NUM_THREADS"] = "1"
-    tqdm.set_lock(threading.RLock())
+    tqdm_base.set_lock(threading.RLock())
     try:
         import torch   # lazy: a simulator-only worker may run without it
     except ImportError:

@@ -204,7 +204,9 @@ def corpus_clip(world: CorpusWorld, scene: CorpusScene, T: int) -> tuple[np.ndar
 # full: at least 5 times the largest domain's D_video (paint-block's 1,000 train tasks give 4,709 clips)
 CORPUS_CLIPS = {"ci": 48, "full": 25_000}
 SHARD_CLIPS = 2_500           # clips per cached shard (~370 MB of frames)
-CODE = ("envs/corpus.py", "envs/datasets.py", "envs/base.py", "envs/robot.py", "envs/camera.py", "envs/oracle.py", "envs/clips.py",
+# What the clips are made by; not envs/datasets.py, whose joined-frames writer only lays the cached shards end to end
+# (an edit there, e.g. to D_classify's candidates, must not cost a corpus regeneration)
+CODE = ("envs/corpus.py", "envs/base.py", "envs/robot.py", "envs/camera.py", "envs/oracle.py", "envs/clips.py",
         "envs/object_catalogue.py")
 
 

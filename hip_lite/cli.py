@@ -116,7 +116,8 @@ def _require(condition: bool, message: str) -> None:
 
 def _train(args) -> None:
     from hip_lite.envs import get_domain   # lazy: fast start
-    from hip_lite.models import train_model   # lazy: fast start
+    from hip_lite.core import distributed   # lazy: fast start
+    from hip_lite.models import train_model
 
     _require(args.minutes is None or (math.isfinite(args.minutes) and args.minutes > 0),
              f"--minutes must be a positive number of minutes, not {args.minutes}")
@@ -125,6 +126,8 @@ def _train(args) -> None:
              "--release writes full-scale weights only; drop it, or train with --scale full")
     get_domain(args.env)
     result = train_model(args.model, args.env, args.scale, args.minutes, args.workers, args.release, args.retrain)
+    if not distributed.is_writer():   # under torchrun: rank 0 reports for all
+        return
     state = "done" if result.done else "stopped early (rerun the same command to continue)"
     if result.from_release:
         state = (f"the released weights in {weights_dir()} match this model, nothing to train "

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 
+from hip_lite.core import distributed
 from hip_lite.core.release import TrainedModel
 from hip_lite.core.scales import get_scale
 from hip_lite.core.training import TrainResult, without_releases
@@ -140,6 +141,6 @@ def train_model(name: str, env: str, scale: str, minutes: float | None = None, w
     cfg = model.config(env, scale)
     with without_releases() if retrain else contextlib.nullcontext():
         result = model.train(cfg, *inputs, minutes=minutes, workers=workers)
-    if release and model.releasable(result, scale):
+    if release and distributed.is_writer() and model.releasable(result, scale):   # under torchrun rank 0 alone
         model.release(env, cfg, result, *inputs)
     return result

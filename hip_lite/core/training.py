@@ -3,7 +3,7 @@
 Hours of CPU training can so be spread over several runs (`python -m hip_lite train ... --minutes N`;
 the minutes count training steps only, not the dataset generation that may precede them).
 Batches are drawn from an RNG seeded by (seed, step), so a resumed run sees exactly the batches
-an uninterrupted one would have.
+an uninterrupted one would have. Under torchrun the same loop trains data-parallel (`core.distributed`).
 """
 from __future__ import annotations
 
@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from hip_lite.core import distributed
 from hip_lite.core.cache import ArtifactCache
 from hip_lite.core.parallel import progress_enabled
 from hip_lite.core.scene import legacy_scene, scene_tag
@@ -204,7 +205,7 @@ def train_resumable(name: str, config: Any, code_version: str, model: torch.nn.M
     if warm is not None and not warm[1].start_only and (not extendable or warm[1].steps_done >= steps):
         model.load_state_dict(warm[0])
         return TrainResult(model.eval(), warm[1], True, from_release=True)
-    loss_fn = make_loss(model)
+    loss_fn = distributed.writer_first(lambda: make_loss(model))   # rank 0 generates, the others load
     optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay)
     start_step, log = 0, TrainLog()
     if ckpt is not None:
@@ -217,7 +218,11 @@ def train_resumable(name: str, config: Any, code_version: str, model: torch.nn.M
         log.start_only = False   # from here on it logs this run
         start_step = log.steps_done
 
+    step_loss = distributed.data_parallel(model, loss_fn)   # under torchrun, after every rank holds the same start
+
     def save_checkpoint(step: int) -> None:
+        if not distributed.is_writer():
+            return
         cache.save(name + ".checkpoint", config, code_version,
                    {"model": model.state_dict(), "optimizer": optimizer.state_dict(), "step": step, "log": log})
 
@@ -225,40 +230,44 @@ def train_resumable(name: str, config: Any, code_version: str, model: torch.nn.M
     offset = log.seconds[-1] if log.seconds else 0.0
     model.train()
     bar = tqdm(range(start_step, steps), initial=start_step, total=steps, desc=name,
-               disable=not progress_enabled(), leave=False)
+               disable=not progress_enabled() or not distributed.is_writer(), leave=False)
     step = start_step
     with _deferred_signals() as received:
         for step in bar:
             for group in optimizer.param_groups:
                 group["lr"] = lr_at(step, steps, lr, decay=not extendable)
-            loss = loss_fn(model, np.random.default_rng([seed, step]))
+            loss = step_loss(model, distributed.step_rng(seed, step))
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
             optimizer.step()
             if after_step is not None:
                 after_step(model)
-            log.append(step, loss.item(), offset + time.time() - began)
+            out_of_time = minutes is not None and time.time() - began > 60 * minutes and step + 1 < steps
+            value, (interrupted, out_of_time) = distributed.synced(loss.item(), bool(received),
+                                                                   out_of_time and distributed.is_writer())
+            log.append(step, value, offset + time.time() - began)
             if step % 20 == 0:
                 bar.set_postfix(loss=f"{np.mean(log.losses[-20:]):.4f}")
             if time.time() - last_save > CHECKPOINT_EVERY_S:
                 save_checkpoint(step + 1)
                 last_save = time.time()
-            if received:   # Ctrl-C or SIGTERM: keep this step's work, as the periodic checkpoint does
+            if interrupted:   # Ctrl-C or SIGTERM (on any rank): keep this step's work, as the periodic checkpoint does
                 save_checkpoint(step + 1)
                 bar.close()   # clears the bar's line before the caller prints the message
                 model.eval()
-                raise TrainingInterrupted(name, step + 1, steps, received[0])
-            if minutes is not None and time.time() - began > 60 * minutes and step + 1 < steps:
+                raise TrainingInterrupted(name, step + 1, steps, received[0] if received else signal.SIGTERM)
+            if out_of_time:   # rank 0's clock decides for all
                 save_checkpoint(step + 1)
                 model.eval()
-                if extendable:
+                if extendable and distributed.is_writer():
                     cache.save(name, config, code_version, {"model": model.state_dict(), "log": log})
                 return TrainResult(model, log, False)
     model.eval()
     if extendable:
         save_checkpoint(steps)   # what a longer run continues from
-    cache.save(name, config, code_version, {"model": model.state_dict(), "log": log})
-    if not extendable:   # nothing continues from it now: it held the model again, and Adam's two moments
-        cache.remove(name + ".checkpoint", config, code_version)
+    if distributed.is_writer():
+        cache.save(name, config, code_version, {"model": model.state_dict(), "log": log})
+        if not extendable:   # nothing continues from it now: it held the model again, and Adam's two moments
+            cache.remove(name + ".checkpoint", config, code_version)
     return TrainResult(model, log, True)

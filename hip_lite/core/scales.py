@@ -29,6 +29,9 @@ class NotebookSizes:
     ablations: tuple[str, ...]   # 05: the refinement ablations (where the paper reports them)
     one_seed: bool               # 05: the notebook's seed alone, rather than the preset's eval_seeds
     other_domains: bool          # 05: the other domains too (at full scale each domain has its own run)
+    runtime_tasks: int           # 10: unseen HiP episodes per domain behind the runtime table
+    ddim_steps: tuple[int, ...]  # 10: DDIM step counts of the speed-quality sweep
+    runtime_plan_tasks: int      # 10: unseen tasks whose subgoals the DDIM sweep plans
 
 
 @dataclass(frozen=True)
@@ -46,12 +49,13 @@ SCALES = {
         tolerance_tasks=2, mc_samples=2_000, heldout_tasks=25, sweep_tasks=8, elbo_rows=24, elbo_generated_rows=6,
         plan_tasks=6, sweep_cases=8,
         trained_encoders=("resnet",), replay_tasks=8, domain_replay_tasks=2, splits=("unseen",), ablations=(),
-        one_seed=True, other_domains=True)),
+        one_seed=True, other_domains=True, runtime_tasks=1, ddim_steps=(5, 25), runtime_plan_tasks=1)),
     "full": Scale(name="full", train_tasks=1000, eval_tasks=50, eval_seeds=(0, 1, 2), dataset_workers=2, sizes=NotebookSizes(
         tolerance_tasks=20, mc_samples=20_000, heldout_tasks=300, sweep_tasks=125, elbo_rows=400, elbo_generated_rows=100,
         plan_tasks=50, sweep_cases=100,
         trained_encoders=("resnet", "vit"), replay_tasks=50, domain_replay_tasks=50, splits=("seen", "unseen"),
-        ablations=("hip-no-visual-refinement", "hip-no-refinement"), one_seed=False, other_domains=False)),
+        ablations=("hip-no-visual-refinement", "hip-no-refinement"), one_seed=False, other_domains=False,
+        runtime_tasks=20, ddim_steps=(5, 10, 25, 50), runtime_plan_tasks=20)),
 }
 
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from hip_lite.core.figures import load_result, save_result
 from hip_lite.core.scene import SCENE_ENV_VAR, active_scene, run_in_scene
-from hip_lite.core.weights import WeightsError, weights_info
+from hip_lite.report import runtime
 from hip_lite.planners.evaluation import completion_after, evaluate
 
 LOOP_PLANNERS = ("hip", "hip-oracle-subgoals")
@@ -85,15 +85,7 @@ def closed_loop(env: str, tasks: int, seeds, workers: int = 1) -> dict:
 
 def training_minutes(env: str) -> dict:
     """Minutes of training (wall time) recorded with each released model the domain's HiP reads (None: not released)."""
-    minutes = {}
-    for pattern in MODELS:
-        name = pattern.format(env=env)
-        try:
-            seconds = weights_info(name).get("training_seconds")
-        except WeightsError:
-            seconds = None
-        minutes[name] = None if seconds is None else round(seconds / 60, 1)
-    return minutes
+    return runtime.training_minutes([pattern.format(env=env) for pattern in MODELS])
 
 
 def measure(env: str, name: str, loop_tasks: int = 50, seeds=(0,), workers: int = 1) -> dict:

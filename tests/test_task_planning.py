@@ -14,13 +14,15 @@ from hip_lite.task import subgoal_classifier as tp
 
 @pytest.fixture(scope="module")
 def small_lm_run(tmp_path_factory):
-    cfg = replace(language.language_model_config("ci"), train_tasks=32, steps=400, layers=2, dim=64)
+    """A few seconds of training a tiny LM: enough to see its loss fall."""
+    cfg = replace(language.language_model_config("ci"), train_tasks=16, steps=150, layers=1, dim=32)
     return language.train_language_model(cfg, cache=ArtifactCache(tmp_path_factory.mktemp("lm")))
 
 
 @pytest.fixture(scope="module")
-def small_lm(small_lm_run):
-    return small_lm_run.model
+def small_lm():
+    """The released LM: the proposer and search tests need one that has learned the goal language."""
+    return language.load_released()
 
 
 def test_vocabulary_rejects_unknown_words():
@@ -84,14 +86,14 @@ def test_most_likely_is_the_exact_top_k(small_lm):
     mask = small_lm._word_mask(set(allowed))
     prompt, eos = small_lm.prompt(goal), small_lm.vocab.stoi[language.EOS]
 
-    def log_p(text):
-        ids = prompt + [small_lm.vocab.stoi[w] for w in text] + [eos]
-        with torch.no_grad():
-            logp = torch.log_softmax(small_lm(torch.tensor([ids[:-1]]))[0] + mask, -1)
-        return sum(float(logp[i - 1, ids[i]]) for i in range(len(prompt), len(ids)))
-
-    brute = sorted(((" ".join(t), log_p(t)) for t in texts), key=lambda ts: -ts[1])[:4]
-    assert brute[0][0] == "turn on light"   # the small LM has learned the one real subgoal here
+    seqs = [prompt + [small_lm.vocab.stoi[w] for w in text] + [eos] for text in texts]
+    width = max(map(len, seqs))
+    batch = torch.tensor([ids + [eos] * (width - len(ids)) for ids in seqs])   # causal: padding after a text cannot change it
+    with torch.no_grad():
+        logp = torch.log_softmax(small_lm(batch[:, :-1]) + mask, -1)
+    scores = [sum(float(logp[j, i - 1, ids[i]]) for i in range(len(prompt), len(ids))) for j, ids in enumerate(seqs)]
+    brute = sorted(zip((" ".join(t) for t in texts), scores), key=lambda ts: -ts[1])[:4]
+    assert brute[0][0] == "turn on light"   # the LM has learned the one real subgoal here
     found, rejected = small_lm.most_likely(goal, 4, set(allowed))
     assert rejected == 0 and all(len(words(t)) <= 5 for t, _ in found)
     assert [t for t, _ in found] == [t for t, _ in brute]

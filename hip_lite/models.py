@@ -65,6 +65,13 @@ def _video_diffusion(env: str, scale: str) -> tuple[TrainedModel, tuple]:
     return video_diffusion.MODEL, (_released_autoencoder(env), _released_lm())
 
 
+def _unipi(env: str, scale: str) -> tuple[TrainedModel, tuple]:
+    """UniPi's video model (Table 1): HiP's, reading the goal instead of the subgoal."""
+    from hip_lite.baselines import unipi   # lazy: the video model
+
+    return unipi.MODEL, (_released_autoencoder(env), _released_lm())
+
+
 def _grounding_refit(env: str, scale: str) -> tuple[TrainedModel, tuple]:
     """The pick and place head refit alone after the video model (at ci scale on a few tasks, not released)."""
     from hip_lite.visual import grounding_refit   # lazy: this level only (above)
@@ -127,6 +134,7 @@ TRAINABLE = {
     "trajectory-transformer": _trajectory_transformer,
     "action-diffuser": _action_diffuser,
     "saycan": _saycan,
+    "unipi": _unipi,
 }
 
 

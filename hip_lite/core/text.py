@@ -11,6 +11,7 @@ from typing import Protocol
 import torch
 
 TEXT_TOKENS = 12   # words kept per subgoal (the longest subgoal has fewer)
+GOAL_TOKENS = 20   # words kept per goal, for a video model conditioned on the whole goal (UniPi; the longest has 17)
 
 
 class TextEncoder(Protocol):
@@ -22,15 +23,16 @@ class TextEncoder(Protocol):
 
 
 class SubgoalTokens:
-    """Frozen per-word LM states of each distinct subgoal, computed once and looked up by string."""
+    """Frozen per-word LM states of each distinct subgoal (or goal: `length` = GOAL_TOKENS), computed once
+    and looked up by string."""
 
-    def __init__(self, lm: TextEncoder):
-        self.lm, self.table = lm, {}
+    def __init__(self, lm: TextEncoder, length: int = TEXT_TOKENS):
+        self.lm, self.length, self.table = lm, length, {}
 
     def __call__(self, texts: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
         missing = [t for t in dict.fromkeys(texts) if t not in self.table]
         if missing:
-            states, mask = self.lm.encode_tokens(missing, TEXT_TOKENS)
+            states, mask = self.lm.encode_tokens(missing, self.length)
             self.table.update({t: (s, m) for t, s, m in zip(missing, states, mask)})
         pairs = [self.table[t] for t in texts]
         return torch.stack([s for s, _ in pairs]), torch.stack([m for _, m in pairs])

@@ -37,6 +37,13 @@ def _policy(baseline: str):
     return make
 
 
+def _unipi(env: str, scale: str) -> Planner:
+    """UniPi (Table 1): a video plan for the goal itself, T frames at a time, no task level (planners.unipi)."""
+    from hip_lite.planners.unipi import UniPiPlanner   # lazy: the video model (flushes denormals; see models.py)
+
+    return UniPiPlanner(env, scale)
+
+
 def _saycan(env: str, scale: str) -> Planner:
     """SayCan (Table 1): the LM's candidates weighed by a pick-and-place skill's affordance (planners.saycan)."""
     from hip_lite.planners.saycan import SayCanPlanner   # lazy: torch and the LM
@@ -58,6 +65,7 @@ PLANNERS = {
     "trajectory-transformer": _policy("trajectory-transformer"),
     "action-diffuser": _policy("action-diffuser"),
     "saycan": _saycan,
+    "unipi": _unipi,
 }
 
 

@@ -10,8 +10,8 @@ from __future__ import annotations
 from hip_lite.baselines import action_diffuser, gato, saycan, trajectory_transformer, transformer_bc
 from hip_lite.core.weights import WeightsError, weights_info
 
-# Table 1's baselines by planner (and `train`) name: the four oracle-subgoal policies, and SayCan; UniPi is not
-# built yet
+# Table 1's baselines by planner (and `train`) name: the four oracle-subgoal policies, and SayCan; UniPi
+# (baselines/unipi.py) joins them once a trained model is released
 BASELINES = {m.MODEL.name: m.MODEL for m in (transformer_bc, gato, trajectory_transformer, action_diffuser, saycan)}
 ONLY_ON = {"saycan": saycan.DOMAINS}   # the paper runs SayCan where its pick-and-place primitive exists
 

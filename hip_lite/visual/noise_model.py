@@ -59,11 +59,14 @@ class DiffusionConfig:
     seed: int = 0
     grounding_heads: int = 4   # grounding maps as input channels (0: none, as the first releases had)
     grounding_weight: float = 1.0  # of the grounding cross-entropy, beside the diffusion loss
+    condition: str = "subgoal"     # the text it reads: the subgoal w (HiP) or the whole goal g (UniPi, baselines/unipi.py)
 
 
 # fields added after the first releases: left out of the identity at these values, so that those
 # releases and checkpoints keep their identity (and a grounded model can start from them)
 _LATER_FIELDS = {"grounding_heads": 0, "grounding_weight": 1.0}
+# left out of every identity at its default (the released models predate it)
+_DEFAULT_OMITTED = {"condition": "subgoal"}
 
 
 def diffusion_config(env: str, scale: str) -> DiffusionConfig:
@@ -144,11 +147,11 @@ class NoiseModel(nn.Module):
         nn.init.zeros_(self.out[-1].bias)
         self.width = c
 
-    def null_tokens(self, batch: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """The null text: one learned token, everything else masked."""
-        tokens = torch.zeros(batch, TEXT_TOKENS, self.null_text.shape[-1])
+    def null_tokens(self, batch: int, length: int = TEXT_TOKENS) -> tuple[torch.Tensor, torch.Tensor]:
+        """The null text: one learned token, everything else masked (`length` tokens, as the texts it stands in for)."""
+        tokens = torch.zeros(batch, length, self.null_text.shape[-1])
         tokens[:, :1] = self.null_text
-        mask = torch.zeros(batch, TEXT_TOKENS, dtype=torch.bool)
+        mask = torch.zeros(batch, length, dtype=torch.bool)
         mask[:, 0] = True
         return tokens, mask
 
@@ -219,7 +222,7 @@ class VideoDiffusion(nn.Module):
         k = torch.from_numpy(rng.integers(0, diffusion.K, B))
         noise = torch.from_numpy(rng.standard_normal(z0.shape).astype(np.float32))
         drop = torch.from_numpy(rng.random(B) < self.cfg.p_uncond)
-        null, null_mask = self.net.null_tokens(B)
+        null, null_mask = self.net.null_tokens(B, text.shape[1])
         text = torch.where(drop[:, None, None], null, text)
         text_mask = torch.where(drop[:, None], null_mask, text_mask)
         return _weighted_errors(self.net, z0, first, text, text_mask, k, noise).mean()
@@ -235,7 +238,7 @@ class VideoDiffusion(nn.Module):
         """(eps_uncond, eps_cond) from the EMA network, both in one batched call (the unconditional half
         sees no maps, whatever `grounding_logits` says: `GroundingHead.channels`)."""
         B = len(first)
-        null, null_mask = self.ema.null_tokens(B)
+        null, null_mask = self.ema.null_tokens(B, text.shape[1])
         logits = None if grounding_logits is None else torch.cat([grounding_logits, grounding_logits])
 
         def denoise(z_k, k):
@@ -250,7 +253,8 @@ def identity(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: TextEnc
     """The config (less the step budget) plus exactly which autoencoder and text encoder it trains on:
     what its runs, checkpoints, snapshots and releases are keyed by."""
     later = cfg.grounding_heads == _LATER_FIELDS["grounding_heads"]      # ungrounded: as first released
-    config = {k: v for k, v in asdict(cfg).items() if k != "steps" and not (later and k in _LATER_FIELDS)}
+    config = {k: v for k, v in asdict(cfg).items() if k != "steps" and not (later and k in _LATER_FIELDS)
+              and not (k in _DEFAULT_OMITTED and v == _DEFAULT_OMITTED[k])}
     return {**config, "autoencoder": fingerprint(autoencoder), "text_encoder": fingerprint(lm)}
 
 

@@ -17,9 +17,10 @@ from hip_lite.core.cache import ArtifactCache
 from hip_lite.core.release import TrainedModel
 from hip_lite.core.scales import get_scale
 from hip_lite.core.scene import scene_tag
-from hip_lite.core.text import SubgoalTokens, TextEncoder
+from hip_lite.core.text import GOAL_TOKENS, TEXT_TOKENS, SubgoalTokens, TextEncoder
 from hip_lite.core.training import TrainLog, TrainResult, legacy_release, train_resumable
 from hip_lite.core.weights import WeightsError, load_if_released
+from hip_lite.envs.datasets import load_dataset
 from hip_lite.visual.grounding import dataset_cells, pretrain
 from hip_lite.visual.noise_model import (CODE_VERSION, DiffusionConfig, VideoDiffusion,
                                          diffusion_config, identity, net_from_ema)
@@ -36,15 +37,27 @@ def training_tensors(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm:
     head), and the standardisation `mean` and `std`."""
     data = encode_video_dataset(autoencoder, cfg.env, cfg.train_tasks, cfg.seed, workers, cache)
     standardise = lambda z: (z - data["mean"]) / data["std"]
-    tokens, mask = SubgoalTokens(lm)(data["subgoals"])
+    if cfg.condition == "goal":   # UniPi's video model: each clip's whole goal, not its subgoal
+        goals = load_dataset(cfg.env, cfg.train_tasks, seed=cfg.seed, workers=workers, cache=cache).goals
+        tokens, mask = text_tokens(cfg, lm)(list(goals))
+    else:
+        tokens, mask = text_tokens(cfg, lm)(data["subgoals"])
     cells = dataset_cells(cfg.env, cfg.train_tasks, cfg.seed, cache=cache) if cfg.grounding_heads else None
     return dict(mean=data["mean"], std=data["std"], z=standardise(data["z"]), first=standardise(data["first"]),
                 tokens=tokens, mask=mask, cells=cells)
 
 
+def text_tokens(cfg: DiffusionConfig, lm: TextEncoder) -> SubgoalTokens:
+    """The word states a video model of `cfg` reads: its subgoal's, or (UniPi) its goal's, which are longer."""
+    return SubgoalTokens(lm, GOAL_TOKENS if cfg.condition == "goal" else TEXT_TOKENS)
+
+
 def train_diffusion(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: TextEncoder,
-                    minutes: float | None = None, workers: int = 1, cache: ArtifactCache | None = None) -> TrainResult:
-    """Train (or resume / load) eps_phi on the latents of D_video."""
+                    minutes: float | None = None, workers: int = 1, cache: ArtifactCache | None = None,
+                    spec: "VideoModel | None" = None) -> TrainResult:
+    """Train (or resume / load) eps_phi on the latents of D_video; `spec` names its release (HiP's video
+    model by default; UniPi's has its own)."""
+    spec = spec or MODEL
     model = untrained(cfg, autoencoder, lm)
     cache = cache or ArtifactCache()
     loaded = {}
@@ -70,18 +83,18 @@ def train_diffusion(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: 
     def after_step(net: VideoDiffusion) -> None:
         net.update_ema()
         if int(net.ema_updates) % cfg.snapshot_every == 0:
-            save_snapshot(cache, key, int(net.ema_updates), MODEL.stored_state(net))
+            save_snapshot(cache, key, int(net.ema_updates), spec.stored_state(net))
 
     def from_release() -> tuple[dict, TrainLog] | None:
         """Continue from the released weights when they are this very model (same identity); else a
         grounded model grows out of the same model without grounding (`_grown_from_ungrounded`)."""
-        state = load_if_released(MODEL.weights_name(cfg.env), key)   # corrupt ones raise
+        state = load_if_released(spec.weights_name(cfg.env), key)   # corrupt ones raise
         if state is None:
             return _grown_from_ungrounded(cfg, autoencoder, lm, model, cache, training_data) or \
                 _from_legacy_scene(cfg)
         # only the EMA ships: the raw network restarts from it, which costs little this late in training
         save_snapshot(cache, key, int(state["ema_updates"]), state)
-        return {**state, **net_from_ema(state)}, TrainLog.from_curve(MODEL.released_info(cfg.env)["training_curve"])
+        return {**state, **net_from_ema(state)}, TrainLog.from_curve(spec.released_info(cfg.env)["training_curve"])
 
     return train_resumable("video_diffusion", key, CODE_VERSION, model, make_loss, cfg.steps, cfg.lr, 0.0,
                            cfg.seed, minutes, cache, after_step=after_step, extendable=True, warm_start=from_release)
@@ -91,7 +104,7 @@ def _from_legacy_scene(cfg: DiffusionConfig) -> tuple[dict, TrainLog] | None:
     """A calibrated-scene model's first start (hip_lite.core.scene): the legacy scene's released model of
     the same config, with an empty log. Its latents came from another autoencoder, but arm, objects and text
     look alike in both scenes; the data's standardisation is reset from the new latents (`make_loss`)."""
-    if scene_tag({"env": cfg.env}) is None:
+    if scene_tag({"env": cfg.env}) is None or cfg.condition != "subgoal":   # HiP's legacy model reads subgoals
         return None
     if (state := legacy_release(MODEL.weights_name(cfg.env))) is None:
         return None
@@ -159,7 +172,7 @@ def denoising_loss(model: VideoDiffusion, autoencoder: TriplaneAutoencoder, lm: 
 
 
 @dataclass(frozen=True)
-class _VideoModel(TrainedModel):
+class VideoModel(TrainedModel):
     """Only the EMA network ships (it is what samples; the raw one stays in the training cache), and
     with it the run's snapshots so far (`snapshots.release_snapshots`)."""
 
@@ -175,7 +188,7 @@ class _VideoModel(TrainedModel):
         return path
 
 
-MODEL = _VideoModel("video-diffusion", "video_diffusion-{env}", config=diffusion_config,
+MODEL = VideoModel("video-diffusion", "video_diffusion-{env}", config=diffusion_config,
                     build=lambda cfg, autoencoder, lm: VideoDiffusion(cfg, autoencoder.cfg.latent_channels, lm.cfg.dim),
                     identity=lambda cfg, model, autoencoder, lm: identity(cfg, autoencoder, lm), train=train_diffusion,
                     full_precision=("latent_mean", "latent_std"), releases_stopped_runs=True)

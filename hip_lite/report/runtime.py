@@ -12,8 +12,8 @@ import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
-from hip_lite.core.weights import WeightsError, weights_info
 from hip_lite.envs import get_domain
+from hip_lite.report.baselines import training_budget
 
 # (our timer's component, the paper's column), in the paper's order; each is reported per planned subgoal
 COMPONENTS = (("candidate_generation", "subgoal candidate generation"),
@@ -170,15 +170,9 @@ def candidates_sweep(env: str, Ms: tuple[int, ...], rows: int, seed: int = 0) ->
 
 
 def training_minutes(names: list[str]) -> dict[str, float | None]:
-    """Wall minutes of training recorded with each released model (None: not released, or not recorded)."""
-    out = {}
-    for name in names:
-        try:
-            seconds = weights_info(name).get("training_seconds")
-        except WeightsError:
-            seconds = None
-        out[name] = None if seconds is None else round(seconds / 60, 1)
-    return out
+    """Wall minutes of training recorded with each released model (None: not released), as notebook 06's
+    budget table reads them (`report.baselines.training_budget`)."""
+    return {name: (training_budget(name) or {}).get("training_minutes") for name in names}
 
 
 def runtime_figure(rows: list[dict]):

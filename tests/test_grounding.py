@@ -12,7 +12,6 @@ from hip_lite.core.scales import FRAMES_PER_SUBGOAL
 from hip_lite.core.training import TrainLog
 from hip_lite.envs import get_domain
 from hip_lite.envs.oracle import oracle_states
-from hip_lite.models import train_model
 from hip_lite.task import language
 from hip_lite.visual import grounding, grounding_refit, video_diffusion
 from hip_lite.visual import video_planner as vp
@@ -198,9 +197,10 @@ def test_the_released_planner_reads_the_refit_pick_and_place_maps():
 
 
 @pytest.mark.slow
-def test_the_refit_runs_at_ci_scale(tmp_path, monkeypatch, capsys):
-    monkeypatch.setenv("HIP_LITE_CACHE", str(tmp_path))     # the released weights it starts from stay in view
-    result = train_model("grounding-refit", "paint-block", "ci")
-    assert result.done and result.log.steps_done == 100
+def test_the_refit_runs_at_ci_scale(tmp_path, capsys):
+    cfg = grounding_refit.refit_config("paint-block", "ci")
+    # a fresh cache for the fitted head only: its oracle datasets are the shared ci ones
+    result = grounding_refit.train_refit(cfg, language.load_released(), cache=ArtifactCache(tmp_path))
+    assert result.done and result.log.steps_done == cfg["steps"]
     assert result.log.smoothed()[-1] < result.log.smoothed()[0]            # the cross-entropy fell
     assert "validation cells found (exact) by the refit head: pick" in capsys.readouterr().out

@@ -56,10 +56,11 @@ _LATER_FIELDS = {"readout": "mlp", "mirror": False, "goal_context": True}
 
 
 def classifier_config(env: str, scale: str, train_tasks: int | None = None) -> ClassifierConfig:
-    """`full` (1000 train tasks, 2000 steps; the domain's settings: `envs.SETTINGS`) or `ci` (the ci dataset, 150 steps)."""
+    """`full` (1000 train tasks, 2000 steps; the domain's settings: `envs.SETTINGS`) or `ci` (the ci dataset,
+    100 steps of 32 rows: a third of the 150 x 64 it was, which learned no better on unseen rows)."""
     full = ClassifierConfig(env=env, **domain_settings(env).classifier)
     cfg = full if get_scale(scale).name == "full" else replace(full, train_tasks=get_scale(scale).train_tasks,
-                                                                 steps=150)
+                                                                 steps=100, batch_size=32)
     return cfg if train_tasks is None else replace(cfg, train_tasks=train_tasks)
 
 

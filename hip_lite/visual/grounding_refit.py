@@ -41,8 +41,8 @@ def refit_config(env: str, scale: str) -> dict:
     train_tasks = diffusion_config(env, scale).train_tasks
     extra = (domain_settings(env).refit_tasks or OTHER_REFIT_TASKS) if full else 16
     return {"env": env, "train": [(train_tasks, 0, "seen"), (extra, EXTRA_SEED, "seen")],
-            "validation": (100 if full else 8, VALIDATION_SEED, "seen"), "steps": 4000 if full else 100,
-            "lr": 1e-3, "batch": 64, "check_every": 250 if full else 25, "seed": 0}
+            "validation": (100 if full else 8, VALIDATION_SEED, "seen"), "steps": 4000 if full else 50,
+            "lr": 1e-3, "batch": 64 if full else 32, "check_every": 250 if full else 25, "seed": 0}
 
 
 def head_inputs(lm: TextEncoder, env: str, sets: list[tuple]) -> tuple[torch.Tensor, ...]:

@@ -1,4 +1,4 @@
-"""Visual planning: tri-plane shapes, the noise schedule, guidance, g_psi's corruption, the FVD-proxy."""
+"""Visual planning: tri-plane shapes, the noise schedule, guidance, g_psi's corruption, the video distance."""
 from dataclasses import replace
 
 import numpy as np
@@ -21,7 +21,8 @@ from hip_lite.visual.noise_model import DiffusionConfig, VideoDiffusion
 from hip_lite.visual.trajectory_classifier import TrajectoryClassifier, TrajectoryClassifierConfig, swap_neighbours
 from hip_lite.visual.video_autoencoder import (AutoencoderConfig, TriplaneAutoencoder, autoencoder_config, foreground_weights,
                                                reconstruction_loss, to_unit)
-from hip_lite.visual.video_metrics import frechet_distance
+from hip_lite.visual.snapshots import snapshots
+from hip_lite.visual.video_metrics import another_case, shuffled_frames, still_frames, video_distance
 
 
 @pytest.fixture(scope="module")
@@ -170,11 +171,34 @@ def test_trajectory_classifier_shapes():
     assert grad.shape == z.shape and torch.all(model.log_prob(z, k) <= 0)
 
 
-def test_frechet_distance():
-    rng = np.random.default_rng(0)
-    a = rng.standard_normal((400, 4))
-    assert frechet_distance(a, a) == pytest.approx(0.0, abs=1e-8)
-    assert frechet_distance(a, a + np.array([3.0, 0, 0, 0])) == pytest.approx(9.0, rel=1e-6)
+@pytest.mark.slow
+def test_video_distance_ranks_the_known_cases():
+    """Real < its autoencoder round trip < the released model < an early snapshot < an untrained model,
+    shuffled frames worse than real, another case's real video at chance (1) (object-arrange: its early
+    snapshots ship with the weights)."""
+    env, lm = "object-arrange", language.load_released()
+    cases = pe.unseen_subgoal_cases(env, 2)[:8]
+    real = np.stack([c.oracle_video for c in cases])
+    planner = vp.VideoPlanner.released(env, lm, steps=10)
+    encoder = inverse_dynamics.load_released(env, "resnet").encoder
+
+    def plans(model):
+        swapped = vp.VideoPlanner(planner.autoencoder, model, planner.tokens, planner.classifier, steps=10,
+                                  pick_place_head=planner.pick_place_head)
+        return pe.plan_cases(swapped, cases)[0]
+
+    untrained = VideoDiffusion(planner.model.cfg, planner.autoencoder.cfg.latent_channels, lm.cfg.dim)
+    early = snapshots(planner.model.cfg, planner.autoencoder, lm)[4000]
+    roundtrip = planner.autoencoder.decode_numpy(planner.autoencoder.encode_numpy(real))
+    distance = {name: video_distance(encoder, real, videos) for name, videos in [
+        ("real", real), ("roundtrip", roundtrip), ("released", plans(planner.model)), ("early", plans(early)),
+        ("untrained", plans(untrained)), ("shuffled", shuffled_frames(real, np.random.default_rng(0))),
+        ("another case", another_case(real)), ("still", still_frames(real))]}
+    assert distance["real"] == 0.0 and distance["another case"] == pytest.approx(1.0)
+    assert distance["roundtrip"] < distance["released"] < distance["early"] < distance["untrained"], distance
+    assert distance["untrained"] > 1.0 and distance["still"] > distance["shuffled"] > distance["released"], distance
+    with pytest.raises(ValueError, match="N >= 2"):
+        video_distance(encoder, real[:1], real[:1])
 
 
 @pytest.mark.slow
@@ -297,8 +321,8 @@ def test_a_curve_keeps_the_committed_points_below_its_first_step_marked_with_the
 
 def test_committed_summary_reads_each_domains_result_and_skips_missing_ones(monkeypatch):
 
-    hip = {"plan_success": 0.5, "fvd_proxy": 0.4, "final_frame_error": 4.0}
-    result = {"cases": 100, "settings": {HIP_SETTING: hip}, "shuffled_fvd_proxy": 14.0,
+    hip = {"plan_success": 0.5, "video_distance": 0.1, "final_frame_error": 4.0}
+    result = {"cases": 100, "settings": {HIP_SETTING: hip}, "shuffled_video_distance": 0.9,
               "still_final_frame_error": 4.1, "seconds_per_subgoal": {"10": 0.3, "25": 0.6},
               "paper_seconds_per_subgoal": 7.32, "training_curve": [{"step": 30000}, {"step": 32000}]}
     monkeypatch.setattr(results, "load_result", lambda name, scale="full":

@@ -15,6 +15,7 @@ from hip_lite.envs import get_domain
 from hip_lite.planners.evaluation import do_nothing_success, percent_mean_and_stderr
 from hip_lite.report.paper import PAPER_SECONDS_PER_SUBGOAL, paper_success
 from hip_lite.visual.guidance import BEST_OF_8_SETTING, HIP_SETTING
+from hip_lite.visual.video_metrics import video_measure
 
 
 def reproduce_command(notebook: str) -> str:
@@ -63,8 +64,10 @@ def visual_planning_lines(committed: dict, env: str) -> list[str]:
     the references, beside the first (ungrounded) release where that has a committed result too, and the
     sampling time beside the paper's."""
     hip = committed["settings"][HIP_SETTING]
-    lines = [f"full scale, {committed['cases']} unseen-task subgoals: FVD-proxy {hip['fvd_proxy']:.1f} "
-             f"(shuffled real frames {committed['shuffled_fvd_proxy']:.1f}, still first frame {committed['still_fvd_proxy']:.1f}), "
+    key, shuffled, label = video_measure(committed)
+    still = committed["still_" + key]
+    lines = [f"full scale, {committed['cases']} unseen-task subgoals: {label} {hip[key]:.2f} "
+             f"(shuffled real frames {committed[shuffled]:.2f}, still first frame {still:.2f}), "
              f"final-frame error {hip['final_frame_error']:.1f} (still first frame {committed['still_final_frame_error']:.1f}), "
              f"plan success {hip['plan_success']:.2f}"]
     if "pick_error_cm" in hip:
@@ -74,10 +77,12 @@ def visual_planning_lines(committed: dict, env: str) -> list[str]:
     if first is not None:     # the first release, before grounding (its committed result)
         was = first["settings"][HIP_SETTING]
         lines.append(f"{'':<28}{'first release (ungrounded)':>28}{'grounded (released)':>22}")
-        for key, label in [("plan_success", "plan success"), ("pick_error_cm", "pick error (cm)"),
-                           ("place_error_cm", "place error (cm)"), ("fvd_proxy", "FVD-proxy"),
-                           ("final_frame_error", "final-frame error")]:
-            lines.append(f"  {label:<26}{was[key]:>28.2f}{hip[key]:>22.2f}")
+        rows = [("plan_success", "plan success"), ("pick_error_cm", "pick error (cm)"),
+                ("place_error_cm", "place error (cm)"), ("final_frame_error", "final-frame error")]
+        if video_measure(first)[0] == key:     # the two runs scored their videos the same way
+            rows.insert(3, (key, label))
+        for k, name in rows:
+            lines.append(f"  {name:<26}{was[k]:>28.2f}{hip[k]:>22.2f}")
     lines.append(f"sampling time per subgoal (25 DDIM steps, this machine's CPU): "
                  f"{committed['seconds_per_subgoal']['25']:.2f} s; paper {PAPER_SECONDS_PER_SUBGOAL} s on a GPU")
     return lines
@@ -85,19 +90,21 @@ def visual_planning_lines(committed: dict, env: str) -> list[str]:
 
 def visual_planning_summary(env_names, steps: int = 25) -> list[dict]:
     """Notebook 03's headline numbers at full scale, one row per domain with a committed result
-    (`figures/visual_planning_<env>.result.json`): plan success (one draw, and best of 8), FVD-proxy
-    beside shuffled real trajectories, final-frame error beside a still video, sampling time with
-    `steps` DDIM steps (the planner's default) against the paper's 7.32 s on a GPU."""
+    (`figures/visual_planning_<env>.result.json`): plan success (one draw, and best of 8), the video score
+    beside shuffled real trajectories' (`video_measure`: which one the run recorded), final-frame error
+    beside a still video, sampling time with `steps` DDIM steps (the planner's default) against the
+    paper's 7.32 s on a GPU."""
     rows = []
     for env in env_names:
         result = load_result(f"visual_planning_{env}", "full")
         if result is None:
             continue
         hip = result["settings"][HIP_SETTING]
+        key, shuffled, label = video_measure(result)
         rows.append({"env": env, "cases": result["cases"], "model_steps": result["training_curve"][-1]["step"],
                      "plan_success": hip["plan_success"],
                      "best_of_8": result["settings"].get(BEST_OF_8_SETTING, {}).get("plan_success"),
-                     "fvd_proxy": hip["fvd_proxy"], "shuffled_fvd_proxy": result["shuffled_fvd_proxy"],
+                     "video_measure": label, "video_score": hip[key], "shuffled_video_score": result[shuffled],
                      "final_frame_error": hip["final_frame_error"],
                      "still_final_frame_error": result["still_final_frame_error"],
                      "seconds_per_subgoal": result["seconds_per_subgoal"][str(steps)],

@@ -10,6 +10,7 @@ import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
 from hip_lite.visual.guidance import HIP_SETTING
+from hip_lite.visual.video_metrics import video_measure
 
 
 def frame_strip(frames: np.ndarray, n: int = 8, ax=None, title: str | None = None):
@@ -231,7 +232,8 @@ def outcome_bars(rows: dict[str, dict], ax=None, title: str | None = None):
 
 def plan_quality_figure(committed: dict):
     """Notebook 03's committed training curve (`plan_evaluation.snapshot_curve`) against CPU minutes: plan
-    success (points kept from an earlier run hollow), FVD-proxy, pick and place error, what the plans did;
+    success (points kept from an earlier run hollow), the video score (`video_metrics.video_measure`), pick and
+    place error, what the plans did;
     in every panel a dotted line where grounding starts and, where the curve joins an earlier run's points
     to this run's (`results.with_earlier_points`: the two may plan differently, e.g. with other grounding
     maps), a dash-dotted line where this run's points begin."""
@@ -245,9 +247,10 @@ def plan_quality_figure(committed: dict):
                  mfc="white", label=f"measured at {earlier[0]['measured_at'][:7]}")
         ax0.legend(fontsize=7, loc="center left")
     ax0.set(xlabel="CPU minutes of diffusion training", ylabel="plan success", ylim=(0, 1.02), title="plan success")
-    ax1.plot(minutes, [p["fvd_proxy"] for p in c], "o-")
-    ax1.axhline(committed["shuffled_fvd_proxy"], color="gray", ls="--", label="shuffled real frames")
-    ax1.set(xlabel="CPU minutes of diffusion training", ylabel="FVD-proxy", title="FVD-proxy", ylim=(0, None))
+    key, shuffled, label = video_measure(committed)
+    ax1.plot(minutes, [p[key] for p in c], "o-")
+    ax1.axhline(committed[shuffled], color="gray", ls="--", label="shuffled real frames")
+    ax1.set(xlabel="CPU minutes of diffusion training", ylabel=label, title=label, ylim=(0, None))
     ax1.legend(fontsize=8)
     if "pick_error_cm" in c[0]:
         ax2.plot(minutes, [p["pick_error_cm"] for p in c], "o-", label="pick")

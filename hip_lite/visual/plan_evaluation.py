@@ -1,6 +1,6 @@
 """How good video plans are, measured on unseen-task subgoals in the simulator (notebook 03).
 
-FVD-proxy and final-frame error against the oracle's trajectory from the same start; whether the inverse
+The video distance and final-frame error against the oracle's trajectory from the same start; whether the inverse
 dynamics, following the plan, achieves the subgoal and what it did otherwise (`OUTCOMES`); where it picks
 and places beside the oracle; refinement by selection taken apart (`selection_study`); and the plan
 quality of the video model's training snapshots (`snapshot_curve`).
@@ -21,7 +21,7 @@ from hip_lite.visual import video_diffusion
 from hip_lite.visual.grounding import cells_found, dataset_cells, kinematics, suction_tips
 from hip_lite.visual.noise_model import diffusion_config
 from hip_lite.visual.snapshots import snapshots
-from hip_lite.visual.video_metrics import fvd_proxy
+from hip_lite.visual.video_metrics import video_distance
 from hip_lite.visual.video_planner import BestOfK, VideoPlanner
 
 @dataclass
@@ -171,22 +171,22 @@ def final_frame_error(plans: np.ndarray, truths: np.ndarray) -> float:
 
 
 def evaluate_plans(planner: VideoPlanner | BestOfK, env_name: str, cases: list[SubgoalCase], inverse_dynamics,
-                   fvd_encoder, seed: int = 0, **guidance) -> dict:
-    """FVD-proxy and final-frame error against the oracle's trajectories, plan success through p_psi and
+                   feature_encoder, seed: int = 0, **guidance) -> dict:
+    """The video distance (in `feature_encoder`'s features) and final-frame error against the oracle's trajectories, plan success through p_psi and
     what the failures did (`follow_plans`' outcomes), pick and place errors (`grasp_errors`) and sampling
     time per plan, for one planner and guidance setting (omega, omega_prime, steps)."""
     plans, seconds = plan_cases(planner, cases, seed=seed, **guidance)
-    return plan_metrics(plans, seconds, env_name, cases, inverse_dynamics, fvd_encoder, seed)
+    return plan_metrics(plans, seconds, env_name, cases, inverse_dynamics, feature_encoder, seed)
 
 
 def plan_metrics(plans: np.ndarray, seconds: float, env_name: str, cases: list[SubgoalCase], inverse_dynamics,
-                 fvd_encoder, seed: int = 0) -> dict:
+                 feature_encoder, seed: int = 0) -> dict:
     """`evaluate_plans`' measures of plans already sampled (in `seconds` per plan)."""
     truths = np.stack([c.oracle_video for c in cases])
     grasp = grasp_errors(env_name, cases, plans, inverse_dynamics, seed)
     per_plan = follow_plans(env_name, cases, plans, inverse_dynamics)
     outcomes = outcome_fractions(per_plan)
-    return {"fvd_proxy": fvd_proxy(fvd_encoder, truths, plans), "final_frame_error": final_frame_error(plans, truths),
+    return {"video_distance": video_distance(feature_encoder, truths, plans), "final_frame_error": final_frame_error(plans, truths),
             "plan_success": outcomes["done"], "outcomes": outcomes, "outcome_per_plan": [str(o) for o in per_plan],
             "pick_height_cm": grasp["pick_height_cm"], "oracle_pick_height_cm": grasp["oracle_pick_height_cm"],
             "pick_error_cm": grasp["pick_cm"], "place_error_cm": grasp["place_cm"],
@@ -215,7 +215,7 @@ def selection_study(selector: BestOfK, env_name: str, cases: list[SubgoalCase], 
             "done": done, "scores": scores}
 
 
-def snapshot_curve(planner: VideoPlanner, env_name: str, cases: list[SubgoalCase], inverse_dynamics, fvd_encoder,
+def snapshot_curve(planner: VideoPlanner, env_name: str, cases: list[SubgoalCase], inverse_dynamics, feature_encoder,
                    seed: int = 0, every: int = 2000) -> list[dict]:
     """Plan quality against training time: `evaluate_plans` for the full-scale video model's training
     snapshots (`snapshots.snapshots`) at every `every` steps and the last, each planning as `planner` does
@@ -229,11 +229,11 @@ def snapshot_curve(planner: VideoPlanner, env_name: str, cases: list[SubgoalCase
             continue
         snap_planner = VideoPlanner(planner.autoencoder, snapshot, planner.tokens, planner.classifier,
                                     pick_place_head=planner.pick_place_head)   # as the released planner
-        m = evaluate_plans(snap_planner, env_name, cases, inverse_dynamics, fvd_encoder, seed=seed)
+        m = evaluate_plans(snap_planner, env_name, cases, inverse_dynamics, feature_encoder, seed=seed)
         seconds = min(curve_seconds.items(), key=lambda kv: abs(kv[0] - step))[1]
         curve.append({"step": step, "cpu_minutes": seconds / 60, "grounded": snapshot.ema.grounding is not None,
                       "plan_success": m["plan_success"],
-                      "final_frame_error": m["final_frame_error"], "fvd_proxy": m["fvd_proxy"],
+                      "final_frame_error": m["final_frame_error"], "video_distance": m["video_distance"],
                       "pick_error_cm": m["pick_error_cm"], "place_error_cm": m["place_error_cm"],
                       "outcomes": m["outcomes"]})
     return curve

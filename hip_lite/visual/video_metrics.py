@@ -1,54 +1,62 @@
-"""FVD-proxy: a Frechet distance between generated and real videos in a frozen encoder's feature space.
+"""Video distance: how close each plan is to the oracle's own trajectory, in a frozen encoder's features.
 
-FVD proper uses an I3D network trained on Kinetics, which cannot be downloaded here. The proxy uses
-the image encoder of the released inverse-dynamics model (a small ResNet trained on D_inv, frozen):
-it was trained to read the arm's pose from a frame, which is what a plan is judged by, and it never
-saw a generated video. Each video becomes the mean over time of its per-frame features and the mean
-absolute change between consecutive frames' features (order-sensitive: motion, and frames out of
-order, show in the second half); both sets are projected on the leading
-principal components of the real set, because a few hundred videos cannot estimate a 512-d
-covariance. The numbers are comparable only within this project: call it FVD-proxy, never FVD.
+The paper scores its video models with FVD, a Frechet distance between the feature distributions of
+generated and real videos (I3D features; I3D cannot be downloaded here). A distribution distance does
+not see conditioning: real videos handed to the wrong subgoals score as well as the right ones, and on
+the few dozen videos a notebook can afford it ranked an unconditional model above the conditional one.
+Every plan here has a ground truth, the oracle's trajectory from the same start for the same subgoal,
+so the distance is paired instead:
+
+    video distance = mean over cases of d(plan_i, oracle_i) / mean over cases of d(oracle_j, oracle_i),
+
+with d the per-frame squared distance of the frames' features, averaged over the frames after the first
+(the first is the observation, shared), and j another case (the next one). 0: every frame reads like
+the oracle's; 1: no closer than another subgoal's trajectory, i.e. chance. Both sums run over the same
+cases, so the value does not depend on how many there are (only its noise does): ci and full compare.
+
+The features are those of the released inverse-dynamics ResNet's image encoder (frozen): it was trained
+to read the arm's pose from a frame, which is what a plan is judged by, and it never saw a generated
+video. What the number cannot tell: whether the plan is executable (plan success says that), and what
+a video far from every real frame looks like (uniform pixel noise lands near chance, not beyond it,
+because such frames all map to one corner of the feature space; a model's broken videos land beyond 1).
 """
 from __future__ import annotations
 
 import numpy as np
 import torch
 
-PCA_DIMS = 32
-
 
 @torch.no_grad()
-def video_features(encoder: torch.nn.Module, videos: np.ndarray, batch: int = 512) -> np.ndarray:
-    """uint8 (N,T,H,W,3) -> (N, 2F): per-frame features' mean and mean |change| over time."""
+def frame_features(encoder: torch.nn.Module, videos: np.ndarray, batch: int = 512) -> torch.Tensor:
+    """uint8 (N,T,H,W,3) -> (N, T, F) per-frame features (float64)."""
     encoder.eval()
     N, T = videos.shape[:2]
     frames = videos.reshape(N * T, *videos.shape[2:])
     feats = torch.cat([encoder(torch.from_numpy(np.ascontiguousarray(frames[i:i + batch])))
-                       for i in range(0, len(frames), batch)]).reshape(N, T, -1)
-    return torch.cat([feats.mean(1), (feats[:, 1:] - feats[:, :-1]).abs().mean(1)], dim=1).double().numpy()
+                       for i in range(0, len(frames), batch)])
+    return feats.reshape(N, T, -1).double()
 
 
-def _sqrtm_psd(m: np.ndarray) -> np.ndarray:
-    vals, vecs = np.linalg.eigh((m + m.T) / 2)
-    return (vecs * np.sqrt(vals.clip(0))) @ vecs.T
+def _paired(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Per case: mean over the frames after the first of the squared feature distance."""
+    return ((a[:, 1:] - b[:, 1:]) ** 2).sum(-1).mean(1)
 
 
-def frechet_distance(a: np.ndarray, b: np.ndarray) -> float:
-    """||mu_a - mu_b||^2 + Tr(S_a + S_b - 2 (S_a^1/2 S_b S_a^1/2)^1/2) between Gaussian fits."""
-    mu_a, mu_b = a.mean(0), b.mean(0)
-    s_a, s_b = np.cov(a, rowvar=False), np.cov(b, rowvar=False)
-    root_a = _sqrtm_psd(s_a)
-    cross = _sqrtm_psd(root_a @ s_b @ root_a)
-    return float(((mu_a - mu_b) ** 2).sum() + np.trace(s_a + s_b - 2 * cross))
+def another_case(videos: np.ndarray) -> np.ndarray:
+    """Reference point: each case given the next case's real video (plausible motion, wrong subgoal and
+    scene): the chance level, 1 by construction."""
+    return videos[np.roll(np.arange(len(videos)), -1)]
 
 
-def fvd_proxy(encoder: torch.nn.Module, real: np.ndarray, generated: np.ndarray, dims: int = PCA_DIMS) -> float:
-    """FVD-proxy between two sets of uint8 videos (N,T,H,W,3); PCA fitted on `real`."""
-    f_real, f_gen = video_features(encoder, real), video_features(encoder, generated)
-    mean = f_real.mean(0)
-    _, _, vt = np.linalg.svd(f_real - mean, full_matrices=False)
-    basis = vt[:min(dims, len(vt))].T
-    return frechet_distance((f_real - mean) @ basis, (f_gen - mean) @ basis)
+def video_distance(encoder: torch.nn.Module, real: np.ndarray, generated: np.ndarray) -> float:
+    """The video distance (module docstring) of `generated` to `real`, both uint8 (N,T,H,W,3), row i the
+    same case; N >= 2 (the chance level needs another case)."""
+    if len(real) < 2 or generated.shape != real.shape:
+        raise ValueError(f"video_distance needs the same N >= 2 cases in both sets, got {len(real)} real and "
+                         f"{len(generated)} generated videos of shapes {real.shape[1:]} / {generated.shape[1:]}")
+    f_real = frame_features(encoder, real)
+    chance = _paired(f_real[np.roll(np.arange(len(real)), -1)], f_real).mean()
+    return float(_paired(frame_features(encoder, generated), f_real).mean() / chance.clamp_min(1e-12))
 
 
 def shuffled_frames(videos: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -60,3 +68,12 @@ def still_frames(videos: np.ndarray) -> np.ndarray:
     """Reference point: each video's first frame held for its whole length (right scene, no motion);
     a model that outputs static or broken videos lands here or beyond."""
     return np.repeat(videos[:, :1], videos.shape[1], axis=1)
+
+
+def video_measure(committed: dict) -> tuple[str, str, str]:
+    """(key of the plans' video score, key of the shuffled-frames reference, label) in a committed notebook-03
+    result: the video distance (`video_metrics`), or for results committed before it the FVD-proxy they
+    recorded (a Frechet distance; its values are not comparable with the video distance's)."""
+    if "shuffled_video_distance" in committed:
+        return "video_distance", "shuffled_video_distance", "video distance"
+    return "fvd_proxy", "shuffled_fvd_proxy", "FVD-proxy (earlier measure)"

@@ -248,7 +248,8 @@ def plan_quality_figure(committed: dict):
         ax0.legend(fontsize=7, loc="center left")
     ax0.set(xlabel="CPU minutes of diffusion training", ylabel="plan success", ylim=(0, 1.02), title="plan success")
     key, shuffled, label = video_measure(committed)
-    ax1.plot(minutes, [p[key] for p in c], "o-")
+    scored = [p for p in c if key in p]     # points kept from a run that scored its videos another way have none
+    ax1.plot([p["cpu_minutes"] for p in scored], [p[key] for p in scored], "o-")
     ax1.axhline(committed[shuffled], color="gray", ls="--", label="shuffled real frames")
     ax1.set(xlabel="CPU minutes of diffusion training", ylabel=label, title=label, ylim=(0, None))
     ax1.legend(fontsize=8)

@@ -172,9 +172,10 @@ def final_frame_error(plans: np.ndarray, truths: np.ndarray) -> float:
 
 def evaluate_plans(planner: VideoPlanner | BestOfK, env_name: str, cases: list[SubgoalCase], inverse_dynamics,
                    feature_encoder, seed: int = 0, **guidance) -> dict:
-    """The video distance (in `feature_encoder`'s features) and final-frame error against the oracle's trajectories, plan success through p_psi and
-    what the failures did (`follow_plans`' outcomes), pick and place errors (`grasp_errors`) and sampling
-    time per plan, for one planner and guidance setting (omega, omega_prime, steps)."""
+    """The video distance (in `feature_encoder`'s features) and final-frame error against the oracle's
+    trajectories, plan success through p_psi and what the failures did (`follow_plans`' outcomes), pick and
+    place errors (`grasp_errors`) and sampling time per plan, for one planner and guidance setting (omega,
+    omega_prime, steps)."""
     plans, seconds = plan_cases(planner, cases, seed=seed, **guidance)
     return plan_metrics(plans, seconds, env_name, cases, inverse_dynamics, feature_encoder, seed)
 
@@ -186,7 +187,8 @@ def plan_metrics(plans: np.ndarray, seconds: float, env_name: str, cases: list[S
     grasp = grasp_errors(env_name, cases, plans, inverse_dynamics, seed)
     per_plan = follow_plans(env_name, cases, plans, inverse_dynamics)
     outcomes = outcome_fractions(per_plan)
-    return {"video_distance": video_distance(feature_encoder, truths, plans), "final_frame_error": final_frame_error(plans, truths),
+    return {"video_distance": video_distance(feature_encoder, truths, plans),
+            "final_frame_error": final_frame_error(plans, truths),
             "plan_success": outcomes["done"], "outcomes": outcomes, "outcome_per_plan": [str(o) for o in per_plan],
             "pick_height_cm": grasp["pick_height_cm"], "oracle_pick_height_cm": grasp["oracle_pick_height_cm"],
             "pick_error_cm": grasp["pick_cm"], "place_error_cm": grasp["place_cm"],

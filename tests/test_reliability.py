@@ -18,6 +18,7 @@ from hip_lite import PACKAGE_DIR, REPO_ROOT
 from hip_lite.core.cache import ArtifactCache
 from hip_lite.core.training import TrainingInterrupted, released_run, train_resumable, without_releases
 from hip_lite.core.weights import CorruptWeightsError, save_weights
+from hip_lite.task.language import language_model_config
 
 ID_WEIGHTS = "inverse_dynamics-paint-block-resnet"   # released, and checked before any data is generated
 TRAIN_ID_FULL = ("train", "inverse-dynamics-resnet", "--env", "paint-block", "--scale", "full")
@@ -151,25 +152,29 @@ def _popen(tmp_path, *args, **env):
     return proc, chunks
 
 
+CI_LM_STEPS = language_model_config("ci").steps   # the ci run these tests interrupt
+
+
 def test_sigint_during_train_checkpoints_and_rerun_resumes(tmp_path):
     train = ("train", "language-model", "--env", "paint-block", "--scale", "ci")
     proc, chunks = _popen(tmp_path, *train, HIP_LITE_PROGRESS="1")   # the bar shows when steps run
-    stderr = _interrupt_when(proc, chunks, lambda: re.search(rb" [1-9]\d*/200 ", b"".join(chunks)))
+    stderr = _interrupt_when(proc, chunks, lambda: re.search(rf" [1-9]\d*/{CI_LM_STEPS} ".encode(), b"".join(chunks)))
     assert proc.returncode == 128 + signal.SIGINT
     line = one_line(stderr)
     assert line.startswith("interrupted: language_model stopped at step ") and "rerun the same command" in line
     [ckpt] = (tmp_path / "cache" / "language_model.checkpoint").glob("*.pkl")
     step = pickle.loads(ckpt.read_bytes())["step"]
-    assert line.split("step ")[1].startswith(f"{step} of 200") and step >= 1
+    assert line.split("step ")[1].startswith(f"{step} of {CI_LM_STEPS}") and step >= 1
     rerun = run_cli(tmp_path, *train, "--minutes", "0.001", HIP_LITE_PROGRESS="1")
-    assert rerun.returncode == 0 and re.search(r"(\d+)/200", rerun.stderr)[1] == str(step)   # the bar starts there
-    assert "stopped early" in rerun.stdout and step < int(re.search(r"step (\d+),", rerun.stdout)[1]) < 200
+    assert rerun.returncode == 0 and re.search(rf"(\d+)/{CI_LM_STEPS}", rerun.stderr)[1] == str(step)   # the bar starts there
+    assert "stopped early" in rerun.stdout and step < int(re.search(r"step (\d+),", rerun.stdout)[1]) < CI_LM_STEPS
 
 
 def test_sigterm_during_train_also_checkpoints(tmp_path):
     proc, chunks = _popen(tmp_path, "train", "language-model", "--env", "paint-block", "--scale", "ci",
                           HIP_LITE_PROGRESS="1")
-    stderr = _interrupt_when(proc, chunks, lambda: re.search(rb" [1-9]\d*/200 ", b"".join(chunks)), signal.SIGTERM)
+    running = re.compile(rf" [1-9]\d*/{CI_LM_STEPS} ".encode())
+    stderr = _interrupt_when(proc, chunks, lambda: running.search(b"".join(chunks)), signal.SIGTERM)
     assert proc.returncode == 128 + signal.SIGTERM and "saved a checkpoint" in one_line(stderr)
 
 

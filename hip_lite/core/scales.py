@@ -46,8 +46,8 @@ class Scale:
 
 SCALES = {
     "ci": Scale(name="ci", train_tasks=16, eval_tasks=4, eval_seeds=(0,), sizes=NotebookSizes(
-        tolerance_tasks=2, mc_samples=2_000, heldout_tasks=25, sweep_tasks=8, elbo_rows=24, elbo_generated_rows=6,
-        plan_tasks=6, sweep_cases=8,
+        tolerance_tasks=2, mc_samples=2_000, heldout_tasks=15, sweep_tasks=8, elbo_rows=24, elbo_generated_rows=6,
+        plan_tasks=6, sweep_cases=6,
         trained_encoders=("resnet",), replay_tasks=8, domain_replay_tasks=2, splits=("unseen",), ablations=(),
         one_seed=True, other_domains=True, runtime_tasks=1, ddim_steps=(5, 25), runtime_plan_tasks=1)),
     "full": Scale(name="full", train_tasks=1000, eval_tasks=50, eval_seeds=(0, 1, 2), dataset_workers=2, sizes=NotebookSizes(

@@ -46,9 +46,10 @@ class LanguageModelConfig:
 
 
 def language_model_config(scale: str) -> LanguageModelConfig:
-    """`full`: 2000 tasks per domain, 8000 steps (2000 left a fifth of the subgoals uncovered); `ci`: a quick run."""
+    """`full`: 2000 tasks per domain, 8000 steps (2000 left a fifth of the subgoals uncovered); `ci`: a quick run
+    (120 steps: its loss falls to about a sixth, which is all notebook 02 shows of it)."""
     full = LanguageModelConfig()
-    return full if get_scale(scale).name == "full" else replace(full, train_tasks=64, steps=200)
+    return full if get_scale(scale).name == "full" else replace(full, train_tasks=64, steps=120)
 
 
 def corpus(train_tasks: int, seed: int = 0) -> list[tuple[str, str]]:

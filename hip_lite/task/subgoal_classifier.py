@@ -296,7 +296,11 @@ def evaluate_selection(model: nn.Module, text: TextFeatures, proposer: LMPropose
         chosen_lm.append(candidates[j])
     chosen = [data.candidates[i][j] for i, j in enumerate(predict(model, text, data))]
     hits = np.array([w == truth for w, truth in zip(chosen_lm, data.subgoals)])
-    valid, valid_lm = valid_next_steps(data, chosen), valid_next_steps(data, chosen_lm)
+    valid = valid_next_steps(data, chosen)
+    # a row where both ways chose the same subgoal has its verdict already: replay only the others
+    differ = np.array([a != b for a, b in zip(chosen, chosen_lm)])
+    to_check = [w if d else truth for w, d, truth in zip(chosen_lm, differ, data.subgoals)]
+    valid_lm = np.where(differ, valid_next_steps(data, to_check), valid)
     failures = [{"row": i, "chose": chosen_lm[i], "correct": data.subgoals[i]}
                 for i in np.flatnonzero(~valid_lm)[:max_failures]]
     return {"accuracy": float(np.mean([w == t for w, t in zip(chosen, data.subgoals)])),

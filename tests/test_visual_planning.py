@@ -22,7 +22,7 @@ from hip_lite.visual.trajectory_classifier import TrajectoryClassifier, Trajecto
 from hip_lite.visual.video_autoencoder import (AutoencoderConfig, TriplaneAutoencoder, autoencoder_config, foreground_weights,
                                                reconstruction_loss, to_unit)
 from hip_lite.visual.snapshots import snapshots
-from hip_lite.visual.video_metrics import another_case, shuffled_frames, still_frames, video_distance
+from hip_lite.visual.video_metrics import another_case, shuffled_frames, still_frames, video_distance, video_measure
 
 
 @pytest.fixture(scope="module")
@@ -319,6 +319,11 @@ def test_a_curve_keeps_the_committed_points_below_its_first_step_marked_with_the
     assert results.with_earlier_points(curve, None, None) == curve
 
 
+def test_a_result_committed_before_the_video_distance_shows_its_fvd_proxy_by_name():
+    assert video_measure({"shuffled_video_distance": 0.9}) == ("video_distance", "shuffled_video_distance", "video distance")
+    assert video_measure({"shuffled_fvd_proxy": 14.0}) == ("fvd_proxy", "shuffled_fvd_proxy", "FVD-proxy (earlier measure)")
+
+
 def test_committed_summary_reads_each_domains_result_and_skips_missing_ones(monkeypatch):
 
     hip = {"plan_success": 0.5, "video_distance": 0.1, "final_frame_error": 4.0}
@@ -331,6 +336,7 @@ def test_committed_summary_reads_each_domains_result_and_skips_missing_ones(monk
     assert [r["env"] for r in rows] == ["object-arrange"]
     assert rows[0]["model_steps"] == 32000 and rows[0]["seconds_per_subgoal"] == 0.6
     assert rows[0]["best_of_8"] is None and rows[0]["plan_success"] == 0.5
+    assert (rows[0]["video_measure"], rows[0]["video_score"], rows[0]["shuffled_video_score"]) == ("video distance", 0.1, 0.9)
 
 
 @pytest.mark.slow

@@ -42,10 +42,15 @@ def _paired(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return ((a[:, 1:] - b[:, 1:]) ** 2).sum(-1).mean(1)
 
 
+def _next_case(n: int) -> np.ndarray:
+    """Each case's "another case": the next one (the last's is the first)."""
+    return np.roll(np.arange(n), -1)
+
+
 def another_case(videos: np.ndarray) -> np.ndarray:
     """Reference point: each case given the next case's real video (plausible motion, wrong subgoal and
     scene): the chance level, 1 by construction."""
-    return videos[np.roll(np.arange(len(videos)), -1)]
+    return videos[_next_case(len(videos))]
 
 
 def video_distance(encoder: torch.nn.Module, real: np.ndarray, generated: np.ndarray) -> float:
@@ -55,7 +60,7 @@ def video_distance(encoder: torch.nn.Module, real: np.ndarray, generated: np.nda
         raise ValueError(f"video_distance needs the same N >= 2 cases in both sets, got {len(real)} real and "
                          f"{len(generated)} generated videos of shapes {real.shape[1:]} / {generated.shape[1:]}")
     f_real = frame_features(encoder, real)
-    chance = _paired(f_real[np.roll(np.arange(len(real)), -1)], f_real).mean()
+    chance = _paired(f_real[_next_case(len(real))], f_real).mean()   # `another_case`'s, from the features
     return float(_paired(frame_features(encoder, generated), f_real).mean() / chance.clamp_min(1e-12))
 
 

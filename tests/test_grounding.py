@@ -71,6 +71,42 @@ def _named_feature_scenes(n, seed):
     return first, text, torch.ones(n, 12, dtype=torch.bool), cells
 
 
+def test_bilinear_labels_say_where_inside_its_cell_a_point_is():
+    points = torch.tensor([[[10.0, 7.0], [33.3, 21.9]], [[float("nan")] * 2, [2.0, 2.0]]])
+    targets = grounding.bilinear_targets(points)
+    assert targets.shape == (2, 2, 192)
+    assert torch.allclose(targets[0].sum(-1), torch.ones(2)) and targets[1, 0].sum() == 0    # no point: no label
+    assert targets[1, 1, 0] == pytest.approx(1.0)                      # a cell centre: all of it in that cell
+    assert torch.allclose(grounding.map_points(targets[:1]), points[:1], atol=1e-4)          # read back exactly
+    assert grounding.cells_of_points(points.numpy()).tolist() == [[1 * 16 + 2, 5 * 16 + 8], [-1, 0]]
+
+
+def test_soft_labels_train_as_cross_entropy_and_skip_missing_points():
+    torch.manual_seed(0)
+    head = grounding.GroundingHead(latent_channels=4, text_dim=4, heads=2, dim=16, width=32)
+    first, text, mask, cells = _named_feature_scenes(8, 3)
+    one_hot = torch.nn.functional.one_hot(cells, 192).float()
+    hard = grounding.grounding_loss(head, first, text, mask, cells)
+    assert grounding.grounding_loss(head, first, text, mask, one_hot).item() == pytest.approx(hard.item(), rel=1e-5)
+    one_hot[4:] = 0                                                     # the last four: no label
+    kept = grounding.grounding_loss(head, first[:4], text[:4], mask[:4], cells[:4])
+    assert grounding.grounding_loss(head, first, text, mask, one_hot).item() == pytest.approx(kept.item(), rel=1e-5)
+
+
+def test_pixel_validation_keeps_the_weights_whose_maps_point_closest():
+    torch.manual_seed(0)
+    head = grounding.GroundingHead(latent_channels=4, text_dim=4, heads=2, dim=16, width=32).requires_grad_(False)
+    train, val = _named_feature_scenes(64, 1), _named_feature_scenes(100, 2)
+    centres = lambda cells: torch.stack([cells % 16 * 4 + 2.0, cells // 16 * 4 + 2.0], -1)   # (N, 2, 2) pixels
+    train = (*train[:3], grounding.bilinear_targets(centres(train[3])))
+    val = (*val[:3], centres(val[3]))
+    curve = grounding.fit_early_stopped(head, train, val, steps=200, lr=3e-3, batch=32, check_every=50)
+    kept = grounding.validation_scores(head, *val)
+    best = min(curve, key=lambda c: c["pick_px"] + c["place_px"])
+    assert kept["pick_px"] + kept["place_px"] == pytest.approx(best["pick_px"] + best["place_px"])
+    assert kept["pick_px"] < 1.0 and kept["pick_exact"] > 0.5
+
+
 def test_the_head_learns_to_find_the_named_feature():
     torch.manual_seed(0)
     head = grounding.GroundingHead(latent_channels=4, text_dim=4, heads=2, dim=16, width=32)
@@ -161,6 +197,25 @@ def test_early_stopping_keeps_the_weights_that_found_the_most_validation_cells()
     best = max(curve, key=lambda c: c["pick_exact"] + c["place_exact"])
     assert kept["pick_exact"] + kept["place_exact"] == best["pick_exact"] + best["place_exact"] > 0.5
     assert not any(p.requires_grad for p in head.parameters())     # handed back frozen, as it came
+
+
+def test_a_model_trained_on_the_demonstrations_maps_reads_them_in_its_loss():
+    """`map_labels="bilinear"`: the loss reads the given pick and place maps (other maps, other loss at the
+    same noise); the first releases' identity has no such field."""
+    torch.manual_seed(0)
+    cfg = DiffusionConfig(width=16, heads=2, grounding_heads=3, map_labels="bilinear")
+    model = VideoDiffusion(cfg, latent_channels=4, text_dim=8)
+    for p in model.net.parameters():
+        torch.nn.init.normal_(p, std=0.05)
+    z, first, text = torch.randn(2, 4, 40, 16), torch.randn(2, 4, 40, 16), torch.randn(2, 12, 8)
+    mask = torch.ones(2, 12, dtype=torch.bool)
+    maps = lambda cell: (torch.nn.functional.one_hot(torch.full((2, 2), cell), 192).float() + 1e-9).log()
+    loss = lambda logits: model.loss(z, first, text, mask, np.random.default_rng(0), pick_place_logits=logits).item()
+    assert loss(maps(5)) == loss(maps(5)) != loss(maps(100))
+    own = lambda c: {k for k in identity(c, SimpleNamespace(), SimpleNamespace()) if k not in ("autoencoder", "text_encoder")}
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr("hip_lite.visual.noise_model.fingerprint", lambda m: "x")
+        assert "map_labels" in own(cfg) and "map_labels" not in own(replace(cfg, map_labels="own"))
 
 
 def test_given_maps_reach_the_noise_model_in_place_of_its_heads():

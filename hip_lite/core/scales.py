@@ -46,7 +46,7 @@ class Scale:
 
 SCALES = {
     "ci": Scale(name="ci", train_tasks=16, eval_tasks=4, eval_seeds=(0,), sizes=NotebookSizes(
-        tolerance_tasks=2, mc_samples=2_000, heldout_tasks=15, sweep_tasks=8, elbo_rows=24, elbo_generated_rows=6,
+        tolerance_tasks=2, mc_samples=2_000, heldout_tasks=15, sweep_tasks=8, elbo_rows=16, elbo_generated_rows=4,
         plan_tasks=6, sweep_cases=6,
         trained_encoders=("resnet",), replay_tasks=8, domain_replay_tasks=2, splits=("unseen",), ablations=(),
         one_seed=True, other_domains=True, runtime_tasks=1, ddim_steps=(5, 25), runtime_plan_tasks=1)),

@@ -2,7 +2,9 @@
 
 Every rung adds one change to the rung before and is measured the same way:
 - plan success on notebook 03's 100 unseen subgoals (one plan each, 25 DDIM steps, omega 4 / omega' 1,
-  executed through the inverse dynamics from the state the oracle reaches), with what the failed plans did;
+  executed through the inverse dynamics from the state the oracle reaches), with what the failed plans did,
+  and (`given_oracle_maps`) with the pick and place maps pointing where the oracle picks and places, on its
+  cell or spread over the cells around the point: what a perfect head would give;
 - the closed loop on unseen tasks: success and progress of `hip` and `hip-oracle-subgoals`, and how
   often a plan completes its subgoal as a task's first plan, after a completed one and after a failed one;
 - what its models cost to train (the minutes of training, wall time, in their released weights' records).
@@ -42,6 +44,7 @@ RUNGS = (
     Rung("released", "legacy", "the first release: legacy scene, 1,000 training tasks, refit pick / place head"),
     Rung("compliant cup", "compliant", "the suction cup engages a surface up to 2.5 cm under its face (same models)"),
     Rung("larger objects", "calibrated", "objects 1.25x larger, tolerances in proportion; every model retrained"),
+    Rung("sub-cell maps", "calibrated", "the pick / place head fitted to where in its cell each point is, not the cell"),
 )
 
 
@@ -68,8 +71,14 @@ def plan_success(env: str, n_cases: int = 100, seed: int = 0) -> dict:
     plans, seconds = pe.plan_cases(planner, chosen, seed=seed)
     outcomes = pe.outcome_fractions(pe.follow_plans(env, chosen, plans, inverse_dynamics))
     grasp = pe.grasp_errors(env, chosen, plans, inverse_dynamics, seed)
+    given = {}
+    for name, bilinear in (("cells", False), ("bilinear", True)):     # the maps' share of the failures
+        oracle_plans = pe.plans_given_maps(planner, chosen, pe.oracle_map_logits(env, chosen, inverse_dynamics, bilinear),
+                                           seed=seed)
+        given[name] = pe.outcome_fractions(pe.follow_plans(env, chosen, oracle_plans, inverse_dynamics))["done"]
     return {"plan_success": outcomes["done"], "outcomes": outcomes, "pick_error_cm": grasp["pick_cm"],
-            "place_error_cm": grasp["place_cm"], "seconds_per_plan": seconds, "cases": len(chosen)}
+            "place_error_cm": grasp["place_cm"], "seconds_per_plan": seconds, "cases": len(chosen),
+            "given_oracle_maps": given}
 
 
 def closed_loop(env: str, tasks: int, seeds, workers: int = 1) -> dict:

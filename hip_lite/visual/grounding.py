@@ -11,8 +11,10 @@ What it is. From the subgoal's word states and the first frame's z^T (C x 12 x 1
 12 x 16 latent cells per head (a text query against convolutional keys). Heads 0 and 1 are trained by
 cross-entropy to the cell where the demonstration's suction switched on (pick) and where it was last on
 (place): labels from the oracle's robot states (forward kinematics, then the camera), used in training
-only. The others are free. The maps, and their x and y marginals laid out where the tri-plane canvas holds
-x (z^H) and y (z^W), enter the noise model as extra input channels. At planning time the head reads only
+only (or to the same points spread over the four cells around each: `bilinear_targets`, which say where
+inside its cell a point is; the refit head's labels, `grounding_refit`). The others are free. The maps, and
+their x and y marginals laid out where the tri-plane canvas holds x (z^H) and y (z^W), enter the noise model
+as extra input channels. At planning time the head reads only
 the text and the first frame.
 """
 from __future__ import annotations
@@ -48,9 +50,24 @@ def suction_tips(env, states: np.ndarray) -> np.ndarray | None:
 
 def cell_of(env, point) -> int:
     """The z^T cell (row * 16 + column) that a world point appears in."""
-    col, row = env.camera.project(point)
+    return cell_of_pixel(*env.camera.project(point))
+
+
+def cell_of_pixel(col: float, row: float) -> int:
+    """The z^T cell (row * 16 + column) that a (column, row) pixel lies in."""
     row = min(max(int(row // PIXELS_PER_CELL), 0), ROWS - 1)
     return row * COLS + min(max(int(col // PIXELS_PER_CELL), 0), COLS - 1)
+
+
+def bilinear_cells(col: float, row: float) -> list[tuple[int, float]]:
+    """The (cell, weight) pairs that spread a (column, row) pixel over the four cell centres around it
+    (centres at pixel 4 c + 2), weights summing to 1: a map that says where inside its cell a point is."""
+    x = float(np.clip(col / PIXELS_PER_CELL - 0.5, 0, COLS - 1))      # cell coordinates, centres at integers
+    y = float(np.clip(row / PIXELS_PER_CELL - 0.5, 0, ROWS - 1))
+    x0, y0 = min(int(x), COLS - 2), min(int(y), ROWS - 2)
+    fx, fy = x - x0, y - y0
+    return [((y0 + dy) * COLS + x0 + dx, wy * wx) for dy, wy in ((0, 1 - fy), (1, fy))
+            for dx, wx in ((0, 1 - fx), (1, fx))]
 
 
 @contextmanager
@@ -63,23 +80,52 @@ def kinematics(env_name: str):
         yield env
 
 
-def grasp_cells(env_name: str, states: np.ndarray) -> np.ndarray:
-    """(N, 2) pick and place cells of N demonstrations' robot states (N, T, 7); -1 where no suction."""
-    cells = np.full((len(states), len(TARGETS)), -1)
+def grasp_points(env_name: str, states: np.ndarray) -> np.ndarray:
+    """(N, 2, 2) pixels (column, row) of the pick and place tips of N demonstrations' robot states
+    (N, T, 7); NaN where the suction never switches on."""
+    points = np.full((len(states), len(TARGETS), 2), np.nan)
     with kinematics(env_name) as env:
         for n, trajectory in enumerate(states):
             if (tips := suction_tips(env, trajectory)) is not None:
-                cells[n] = [cell_of(env, tip) for tip in tips]
-    return cells
+                points[n] = [env.camera.project(tip) for tip in tips]
+    return points
+
+
+def cells_of_points(points: np.ndarray) -> np.ndarray:
+    """(N, 2) cells of `grasp_points`' pixels; -1 where there is none."""
+    cells = [[-1 if np.isnan(p).any() else cell_of_pixel(*p) for p in row] for row in points]
+    return np.array(cells, dtype=int).reshape(-1, len(TARGETS))
+
+
+def bilinear_targets(points: torch.Tensor) -> torch.Tensor:
+    """(N, 2, 192) soft labels of `grasp_points`' pixels (N, 2, 2): each spread over the four cell centres
+    around it (`bilinear_cells`); all zero where there is none."""
+    targets = torch.zeros(len(points), len(TARGETS), ROWS * COLS)
+    for n, j in np.ndindex(*points.shape[:2]):
+        if not torch.isnan(points[n, j]).any():
+            for cell, weight in bilinear_cells(*points[n, j].tolist()):
+                targets[n, j, cell] += weight
+    return targets
+
+
+def grasp_cells(env_name: str, states: np.ndarray) -> np.ndarray:
+    """(N, 2) pick and place cells of N demonstrations' robot states (N, T, 7); -1 where no suction."""
+    return cells_of_points(grasp_points(env_name, states))
+
+
+def dataset_points(env: str, train_tasks: int, seed: int = 0, split: str = "seen",
+                   cache: ArtifactCache | None = None) -> torch.Tensor:
+    """The pick and place pixels (`grasp_points`) of an oracle dataset's clips (forward kinematics), cached."""
+    cache = cache or ArtifactCache()
+    config = {"env": env, "tasks": train_tasks, "seed": seed, "split": split}
+    build = lambda: grasp_points(env, load_dataset(env, train_tasks, seed, split=split, cache=cache).states)
+    return torch.from_numpy(cache.get_or_build("grounding_points", config, source_hash("visual/grounding.py"), build))
 
 
 def dataset_cells(env: str, train_tasks: int, seed: int = 0, split: str = "seen",
                   cache: ArtifactCache | None = None) -> torch.Tensor:
-    """The grounding labels of an oracle dataset (forward kinematics of every clip), cached."""
-    cache = cache or ArtifactCache()
-    config = {"env": env, "tasks": train_tasks, "seed": seed, "split": split}
-    build = lambda: grasp_cells(env, load_dataset(env, train_tasks, seed, split=split, cache=cache).states)
-    return torch.from_numpy(cache.get_or_build("grounding_cells", config, source_hash("visual/grounding.py"), build))
+    """The grounding labels (cells) of an oracle dataset's clips."""
+    return torch.from_numpy(cells_of_points(dataset_points(env, train_tasks, seed, split, cache).numpy()))
 
 
 class GroundingHead(nn.Module):
@@ -162,13 +208,16 @@ def _peak_one(maps: torch.Tensor) -> torch.Tensor:
     return maps / maps.flatten(2).amax(-1)[..., None, None].clamp_min(1e-6)
 
 
-def grounding_loss(head: GroundingHead, first, text, text_mask, cells: torch.Tensor) -> torch.Tensor:
-    """Cross-entropy of the supervised heads to the demonstration's pick / place cells (-1: skipped)."""
+def grounding_loss(head: GroundingHead, first, text, text_mask, labels: torch.Tensor) -> torch.Tensor:
+    """Cross-entropy of the supervised heads to the demonstrations' pick / place: `labels` are cells
+    (N, 2; -1: skipped) or soft labels over the cells (N, 2, 192; all zero: skipped, `bilinear_targets`)."""
     logits = head.logits(first, text, text_mask)[:, :len(TARGETS)]
-    known = cells >= 0
+    known = labels.sum(-1) > 0 if labels.is_floating_point() else labels >= 0
     if not known.any():
         return logits.sum() * 0.0
-    return F.cross_entropy(logits[known], cells[known])
+    if labels.is_floating_point():
+        return -(labels[known] * logits[known].log_softmax(-1)).sum(-1).mean()
+    return F.cross_entropy(logits[known], labels[known])
 
 
 def pretrain(head: GroundingHead, first, text, text_mask, cells: torch.Tensor, steps: int = 800, lr: float = 1e-3,
@@ -187,31 +236,81 @@ def pretrain(head: GroundingHead, first, text, text_mask, cells: torch.Tensor, s
 
 def fit_early_stopped(head: GroundingHead, train: tuple, val: tuple, steps: int = 8000, lr: float = 1e-3,
                       batch: int = 64, check_every: int = 250, seed: int = 0, log=None) -> list[dict]:
-    """Fit the head alone on `train` = (first, text, text_mask, cells) and keep the weights that find the
-    most pick and place cells of `val` (exact, summed): trained jointly with the video model, the head
-    memorises its 1,000 tasks' clips (1.00 of them exact) and finds 0.6-0.7 of other tasks' cells. Returns
-    the validation curve [{step, pick_exact, place_exact, ...}]; each step's loss goes to `log` (a
-    `training.TrainLog`) if given."""
+    """Fit the head alone on `train` = (first, text, text_mask, labels: cells or soft labels, as
+    `grounding_loss` takes them) and keep the weights that do best on `val`: with cells as its labels, the
+    most pick and place cells found (exact, summed); with pixels (N, 2, 2: `grasp_points`), the smallest
+    distance (summed medians) from the maps' points (`map_points`) to them. Trained jointly with the video
+    model, the head memorises its 1,000 tasks' clips (1.00 of them exact) and finds 0.6-0.7 of other tasks'
+    cells. Returns the validation curve [{step, pick_exact, place_exact, ...}]; each step's loss goes to
+    `log` (a `training.TrainLog`) if given."""
     optimizer = torch.optim.Adam(head.requires_grad_(True).parameters(), lr)   # an EMA copy comes frozen
     rng = np.random.default_rng([seed, 11])
-    first, text, mask, cells = train
-    best, best_state, curve, began = -1.0, copy.deepcopy(head.state_dict()), [], time.time()
+    first, text, mask, labels = train
+    best, best_state, curve, began = -np.inf, copy.deepcopy(head.state_dict()), [], time.time()
     for step in range(1, steps + 1):
         idx = torch.from_numpy(rng.integers(0, len(first), batch))
-        loss = grounding_loss(head, first[idx], text[idx], mask[idx], cells[idx])
+        loss = grounding_loss(head, first[idx], text[idx], mask[idx], labels[idx])
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
         if log is not None:
             log.append(step - 1, loss.item(), time.time() - began)
         if step % check_every == 0 or step == steps:
-            scores = {"step": step, **cell_accuracy(head, *val)}
+            scores = {"step": step, **validation_scores(head, *val)}
             curve.append(scores)
-            if scores["pick_exact"] + scores["place_exact"] > best:
-                best, best_state = scores["pick_exact"] + scores["place_exact"], copy.deepcopy(head.state_dict())
+            if (score := _kept_score(scores)) > best:
+                best, best_state = score, copy.deepcopy(head.state_dict())
     head.load_state_dict(best_state)
     head.requires_grad_(False)
     return curve
+
+
+def _kept_score(scores: dict) -> float:
+    """What early stopping maximises: minus the pixel distances where there are any, else the cells found."""
+    if "pick_px" in scores:
+        return -(scores["pick_px"] + scores["place_px"])
+    return scores["pick_exact"] + scores["place_exact"]
+
+
+@torch.no_grad()
+def validation_scores(head: GroundingHead, first, text, text_mask, labels: torch.Tensor) -> dict:
+    """`cell_accuracy` for cells as `labels`; for pixels (N, 2, 2) `point_accuracy`."""
+    if labels.is_floating_point():
+        return point_accuracy(head, first, text, text_mask, labels)
+    return cell_accuracy(head, first, text, text_mask, labels)
+
+
+@torch.no_grad()
+def point_accuracy(head: GroundingHead, first, text, text_mask, points: torch.Tensor) -> dict:
+    """The cells found (`cells_found`) and, per target, the median distance in pixels from the point each
+    map says (`map_points`) to the demonstration's (`{target}_px`)."""
+    logits = head.logits(first, text, text_mask)[:, :len(TARGETS)]
+    cells = torch.from_numpy(cells_of_points(points.numpy()))
+    distance = (map_points(logits.softmax(-1)) - points).norm(dim=-1)
+    out = cells_found(logits, cells)
+    for j, target in enumerate(TARGETS):
+        known = ~torch.isnan(distance[:, j])
+        out[f"{target}_px"] = float(distance[known, j].median())
+    return out
+
+
+def map_points(maps: torch.Tensor) -> torch.Tensor:
+    """(B, heads, 2) the pixel (column, row) each map (B, heads, 192, summing to 1) points at: the mean of
+    the cell centres around its most likely cell, weighted by the map (for a map of `bilinear_targets`,
+    exactly the point it was made of)."""
+    grid = maps.view(*maps.shape[:2], ROWS, COLS)
+    peak = maps.argmax(-1)
+    window = torch.zeros_like(grid)
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            r, c = (peak // COLS + dy).clamp(0, ROWS - 1), (peak % COLS + dx).clamp(0, COLS - 1)
+            window.view(-1, ROWS * COLS).scatter_(1, (r * COLS + c).view(-1, 1), 1.0)
+    weights = grid * window
+    centre = lambda n: (torch.arange(n, dtype=maps.dtype) + 0.5) * PIXELS_PER_CELL
+    total = weights.sum((2, 3))
+    col = (weights.sum(2) * centre(COLS)).sum(-1) / total
+    row = (weights.sum(3) * centre(ROWS)).sum(-1) / total
+    return torch.stack([col, row], -1)
 
 
 @torch.no_grad()

@@ -13,6 +13,14 @@ cells of 100 other seen tasks; unseen tasks are never looked at. The noise model
 this head's pick and place maps where it read its own head's (`VideoPlanner.grounding_logits`), and its
 own head still gives the free maps. `VideoPlanner.released` uses the released one where there is one;
 kitchen-tasks' own head already finds 0.98 of unseen pick cells and stays.
+
+Cells or points. A cell is 4 x 4 pixels and a plan one or two pixels off fails, so a map that names the
+right cell is not enough: given maps of the oracle's own pick and place cells, the released video model
+plans no better than with the head's (0.62 of notebook 03's unseen calibrated paint-block subgoals against
+0.63); given the same points spread over the four cells around each (`grounding.bilinear_targets`), 0.83.
+The noise model reads where inside a cell its maps point. So the refit head is fitted to those soft labels
+(`targets: "bilinear"`) and kept by the pixel distance of its maps' points (`grounding.map_points`); the
+first releases, fitted to cells, keep their config until they are refit.
 """
 from __future__ import annotations
 
@@ -28,7 +36,9 @@ from hip_lite.core.training import TrainLog, TrainResult
 from hip_lite.core.weights import WeightsError, fingerprint
 from hip_lite.envs import domain_settings
 from hip_lite.envs.datasets import load_dataset
-from hip_lite.visual.grounding import PixelGroundingHead, cell_accuracy, dataset_cells, fit_early_stopped, frame_pixels
+from hip_lite.core.scene import calibrated
+from hip_lite.visual.grounding import (PixelGroundingHead, bilinear_targets, cells_of_points, dataset_points,
+                                       fit_early_stopped, frame_pixels, validation_scores)
 from hip_lite.visual.noise_model import diffusion_config
 
 OTHER_REFIT_TASKS = 3000   # extra seen tasks at full scale for a domain whose planner keeps its own head
@@ -36,42 +46,58 @@ EXTRA_SEED, VALIDATION_SEED = 1, 5   # the video model trained on seed 0's tasks
 
 
 def refit_config(env: str, scale: str) -> dict:
-    """Which clips the refit reads (`(tasks, seed, split)` per set) and how long it fits."""
+    """Which clips the refit reads (`(tasks, seed, split)` per set), how long it fits, and its labels
+    (`targets`, where not the first releases' cells: `labels`)."""
     full = get_scale(scale).name == "full"
     train_tasks = diffusion_config(env, scale).train_tasks
     extra = (domain_settings(env).refit_tasks or OTHER_REFIT_TASKS) if full else 16
-    return {"env": env, "train": [(train_tasks, 0, "seen"), (extra, EXTRA_SEED, "seen")],
-            "validation": (100 if full else 8, VALIDATION_SEED, "seen"), "steps": 4000 if full else 50,
-            "lr": 1e-3, "batch": 64 if full else 32, "check_every": 250 if full else 25, "seed": 0}
+    cfg = {"env": env, "train": [(train_tasks, 0, "seen"), (extra, EXTRA_SEED, "seen")],
+           "validation": (100 if full else 8, VALIDATION_SEED, "seen"), "steps": 4000 if full else 50,
+           "lr": 1e-3, "batch": 64 if full else 32, "check_every": 250 if full else 25, "seed": 0}
+    # the legacy scene's released heads were fitted to cells and stay so until they are refit
+    return {**cfg, "targets": "bilinear"} if calibrated(env) else cfg
+
+
+def labels(cfg: dict, points: torch.Tensor) -> torch.Tensor:
+    """What the head is fitted to, from the clips' pick and place pixels: their cells ("cell", the first
+    releases) or those pixels spread over the four cells around each ("bilinear": where inside its cell a
+    point is; the video model, given such maps of the oracle's pick and place, plans 0.83 of notebook 03's
+    unseen paint-block subgoals against 0.62 given their cells)."""
+    if cfg.get("targets", "cell") == "bilinear":
+        return bilinear_targets(points)
+    return torch.from_numpy(cells_of_points(points.numpy()))
 
 
 def head_inputs(lm: TextEncoder, env: str, sets: list[tuple]) -> tuple[torch.Tensor, ...]:
-    """(first frames as pixels, word states, mask, pick / place cells) of every clip of the oracle
+    """(first frames as pixels, word states, mask, pick / place pixels) of every clip of the oracle
     datasets `sets`."""
     tokens, parts = SubgoalTokens(lm), []
     for tasks, seed, split in sets:
         data = load_dataset(env, tasks, seed, split=split)
         parts.append((frame_pixels(data.frames[:, 0]), *tokens(list(data.subgoals)),
-                      dataset_cells(env, tasks, seed, split)))
+                      dataset_points(env, tasks, seed, split)))
         del data
     return tuple(torch.cat(column) for column in zip(*parts))
 
 
 def refit(lm: TextEncoder, cfg: dict, cache: ArtifactCache | None = None) -> dict:
-    """{"state": the fitted head's weights, "curve": its validation cell accuracy per check, "after": at
-    the kept weights, "log": the training loss, "clips", "seconds"}; cached."""
+    """{"state": the fitted head's weights, "curve": its validation scores per check, "after": at the kept
+    weights, "log": the training loss, "clips", "seconds"}; cached. Bilinear labels are validated by the
+    pixel distance of the maps' points, cells by the cells found (`grounding.fit_early_stopped`)."""
     cache = cache or ArtifactCache()
 
     def build() -> dict:
         began = time.time()
-        train = head_inputs(lm, cfg["env"], cfg["train"])
-        val = head_inputs(lm, cfg["env"], [cfg["validation"]])
+        first, text, mask, points = head_inputs(lm, cfg["env"], cfg["train"])
+        val = list(head_inputs(lm, cfg["env"], [cfg["validation"]]))
+        if cfg.get("targets", "cell") == "cell":
+            val[3] = labels(cfg, val[3])
         torch.manual_seed(cfg["seed"])
         head, log = PixelGroundingHead(lm.cfg.dim), TrainLog()
-        curve = fit_early_stopped(head, train, val, cfg["steps"], cfg["lr"], cfg["batch"], cfg["check_every"],
-                                  cfg["seed"], log)
-        return {"state": head.state_dict(), "curve": curve, "after": cell_accuracy(head, *val), "log": log,
-                "clips": len(train[0]), "seconds": round(time.time() - began, 1)}
+        curve = fit_early_stopped(head, (first, text, mask, labels(cfg, points)), tuple(val), cfg["steps"],
+                                  cfg["lr"], cfg["batch"], cfg["check_every"], cfg["seed"], log)
+        return {"state": head.state_dict(), "curve": curve, "after": validation_scores(head, *val), "log": log,
+                "clips": len(first), "seconds": round(time.time() - began, 1)}
     return cache.get_or_build("grounding_refit", _identity(cfg, None, lm),
                               source_hash("visual/grounding.py", "visual/grounding_refit.py"), build)
 
@@ -86,8 +112,10 @@ def train_refit(cfg: dict, lm: TextEncoder, minutes: float | None = None, worker
     saying how many validation cells the kept head finds."""
     result = refit(lm, cfg, cache)
     found = result["after"]
+    distance = "" if "pick_px" not in found else \
+        f"; median distance pick {found['pick_px']:.2f} / place {found['place_px']:.2f} px"
     print(f"validation cells found (exact) by the refit head: pick {found['pick_exact']:.3f}, "
-          f"place {found['place_exact']:.3f} ({result['clips']:,} training clips, {result['seconds']:.0f} s)")
+          f"place {found['place_exact']:.3f}{distance} ({result['clips']:,} training clips, {result['seconds']:.0f} s)")
     head = PixelGroundingHead(lm.cfg.dim)
     head.load_state_dict(result["state"])
     record = {"training_seconds": result["seconds"], "validation_curve": result["curve"],

@@ -60,13 +60,16 @@ class DiffusionConfig:
     grounding_heads: int = 4   # grounding maps as input channels (0: none, as the first releases had)
     grounding_weight: float = 1.0  # of the grounding cross-entropy, beside the diffusion loss
     condition: str = "subgoal"     # the text it reads: the subgoal w (HiP) or the whole goal g (UniPi, baselines/unipi.py)
+    map_labels: str = "own"        # the pick / place maps it reads in training: its own head's, or "bilinear": the
+                                   # demonstration's own pick and place points spread over the cells around them
+                                   # (`grounding.bilinear_targets`), as precise as a planning-time head can make them
 
 
 # fields added after the first releases: left out of the identity at these values, so that those
 # releases and checkpoints keep their identity (and a grounded model can start from them)
 _LATER_FIELDS = {"grounding_heads": 0, "grounding_weight": 1.0}
 # left out of every identity at its default (the released models predate it)
-_DEFAULT_OMITTED = {"condition": "subgoal"}
+_DEFAULT_OMITTED = {"condition": "subgoal", "map_labels": "own"}
 
 
 def diffusion_config(env: str, scale: str) -> DiffusionConfig:
@@ -208,24 +211,32 @@ class VideoDiffusion(nn.Module):
     def unstandardise(self, z: torch.Tensor) -> torch.Tensor:
         return z * self.latent_std + self.latent_mean
 
-    def loss(self, z0, first, text, text_mask, rng: np.random.Generator, cells=None) -> torch.Tensor:
+    def loss(self, z0, first, text, text_mask, rng: np.random.Generator, cells=None,
+             pick_place_logits=None) -> torch.Tensor:
         """min-SNR-weighted v-prediction loss on standardised latents, text dropped with p_uncond; plus
-        the weighted grounding cross-entropy when the demonstrations' pick / place `cells` are given."""
+        the weighted grounding cross-entropy when the demonstrations' pick / place `cells` are given.
+        `pick_place_logits` (B, 2, 192): the pick and place maps the network reads (`map_labels`), its own
+        head giving the free ones."""
         grounding = 0.0
         if cells is not None and self.net.grounding is not None:
             grounding = self.cfg.grounding_weight * grounding_loss(self.net.grounding, first, text, text_mask, cells)
-        return self.diffusion_loss(z0, first, text, text_mask, rng) + grounding
+        return self.diffusion_loss(z0, first, text, text_mask, rng, pick_place_logits) + grounding
 
-    def diffusion_loss(self, z0, first, text, text_mask, rng: np.random.Generator) -> torch.Tensor:
+    def diffusion_loss(self, z0, first, text, text_mask, rng: np.random.Generator,
+                       pick_place_logits=None) -> torch.Tensor:
         """The denoising part alone: what `denoising_loss` reports."""
         B = len(z0)
         k = torch.from_numpy(rng.integers(0, diffusion.K, B))
         noise = torch.from_numpy(rng.standard_normal(z0.shape).astype(np.float32))
         drop = torch.from_numpy(rng.random(B) < self.cfg.p_uncond)
         null, null_mask = self.net.null_tokens(B, text.shape[1])
+        logits = None
+        if pick_place_logits is not None:     # the maps read from the text it keeps (null text: no maps at all)
+            own = self.net.grounding.logits(first, text, text_mask)
+            logits = torch.cat([pick_place_logits, own[:, pick_place_logits.shape[1]:]], 1)
         text = torch.where(drop[:, None, None], null, text)
         text_mask = torch.where(drop[:, None], null_mask, text_mask)
-        return _weighted_errors(self.net, z0, first, text, text_mask, k, noise).mean()
+        return _weighted_errors(self.net, z0, first, text, text_mask, k, noise, logits).mean()
 
     @torch.no_grad()
     def denoising_errors(self, z0, first, text, text_mask, k, noise, grounding_logits=None) -> torch.Tensor:

@@ -11,6 +11,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 from hip_lite.core.scales import FRAMES_PER_SUBGOAL
 from hip_lite.envs import get_domain
@@ -18,7 +19,8 @@ from hip_lite.envs.datasets import load_dataset
 from hip_lite.envs.oracle import oracle_states
 from hip_lite.envs.robot import actions_from_states
 from hip_lite.visual import video_diffusion
-from hip_lite.visual.grounding import cells_found, dataset_cells, kinematics, suction_tips
+from hip_lite.visual.grounding import (bilinear_targets, cells_found, cells_of_points, dataset_cells, kinematics,
+                                       suction_tips)
 from hip_lite.visual.noise_model import diffusion_config
 from hip_lite.visual.snapshots import snapshots
 from hip_lite.visual.video_metrics import video_distance
@@ -163,6 +165,33 @@ def _over_cases(sample, cases: list[SubgoalCase], batch: int, seed: int, **kwarg
         out = sample(np.stack([c.observation for c in chunk]), [c.subgoal for c in chunk], seed=seed + i, **kwargs)
         outputs.append(out if isinstance(out, tuple) else (out,))
     return [np.concatenate(parts) for parts in zip(*outputs)], (time.perf_counter() - began) / len(cases)
+
+
+def oracle_map_logits(env_name: str, cases: list[SubgoalCase], inverse_dynamics, bilinear: bool = True) -> torch.Tensor:
+    """(N, 2, 192) pick and place scores that point at where the oracle's own trajectory picks and places
+    (read by the inverse dynamics, as `grasp_errors` reads it): spread over the four cells around each point
+    (`bilinear`) or all on its cell. Given to the planner in place of its head's (`VideoPlanner.sample_latents`),
+    they show how much of plan success the maps' precision limits; a probe with what only the simulator
+    knows, never a planner."""
+    with kinematics(env_name) as env:
+        tips = [suction_tips(env, inverse_dynamics.predict_states(c.oracle_video)) for c in cases]
+        points = torch.tensor(np.array([np.full((2, 2), np.nan) if t is None else [env.camera.project(p) for p in t]
+                                        for t in tips]), dtype=torch.float32)
+    if bilinear:
+        weights = bilinear_targets(points)
+    else:
+        cells = torch.from_numpy(cells_of_points(points.numpy()))
+        weights = torch.nn.functional.one_hot(cells.clamp_min(0), 192).float() * (cells >= 0)[..., None]
+    return (weights + 1e-9).log()
+
+
+def plans_given_maps(planner: VideoPlanner, cases: list[SubgoalCase], logits: torch.Tensor, batch: int = 16,
+                     seed: int = 0) -> np.ndarray:
+    """`plan_cases`' plans (same batches and seeds) with the pick and place maps of `logits` (N, 2, 192)."""
+    return np.concatenate([planner.plan(np.stack([c.observation for c in cases[i:i + batch]]),
+                                        [c.subgoal for c in cases[i:i + batch]], seed=seed + i,
+                                        pick_place_logits=logits[i:i + batch])
+                           for i in range(0, len(cases), batch)])
 
 
 def final_frame_error(plans: np.ndarray, truths: np.ndarray) -> float:

@@ -21,7 +21,7 @@ from hip_lite.core.text import GOAL_TOKENS, TEXT_TOKENS, SubgoalTokens, TextEnco
 from hip_lite.core.training import TrainLog, TrainResult, legacy_release, train_resumable
 from hip_lite.core.weights import WeightsError, load_if_released
 from hip_lite.envs.datasets import load_dataset
-from hip_lite.visual.grounding import dataset_cells, pretrain
+from hip_lite.visual.grounding import bilinear_targets, dataset_cells, dataset_points, pretrain
 from hip_lite.visual.noise_model import (CODE_VERSION, DiffusionConfig, VideoDiffusion,
                                          diffusion_config, identity, net_from_ema)
 from hip_lite.visual.snapshots import release_snapshots, save_snapshot
@@ -43,8 +43,11 @@ def training_tensors(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm:
     else:
         tokens, mask = text_tokens(cfg, lm)(data["subgoals"])
     cells = dataset_cells(cfg.env, cfg.train_tasks, cfg.seed, cache=cache) if cfg.grounding_heads else None
+    maps = None
+    if cfg.map_labels == "bilinear":
+        maps = (bilinear_targets(dataset_points(cfg.env, cfg.train_tasks, cfg.seed, cache=cache)) + 1e-9).log()
     return dict(mean=data["mean"], std=data["std"], z=standardise(data["z"]), first=standardise(data["first"]),
-                tokens=tokens, mask=mask, cells=cells)
+                tokens=tokens, mask=mask, cells=cells, maps=maps)
 
 
 def text_tokens(cfg: DiffusionConfig, lm: TextEncoder) -> SubgoalTokens:
@@ -71,11 +74,12 @@ def train_diffusion(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: 
         d = training_data()
         net.latent_mean.copy_(d["mean"])
         net.latent_std.copy_(d["std"])
-        z, first, tokens, mask, cells = d["z"], d["first"], d["tokens"], d["mask"], d["cells"]
+        z, first, tokens, mask, cells, maps = d["z"], d["first"], d["tokens"], d["mask"], d["cells"], d["maps"]
+        pick = lambda labels, idx: None if labels is None else labels[idx]
 
         def loss_fn(net, rng):
             idx = torch.from_numpy(rng.integers(0, len(z), cfg.batch_size))
-            return net.loss(z[idx], first[idx], tokens[idx], mask[idx], rng, None if cells is None else cells[idx])
+            return net.loss(z[idx], first[idx], tokens[idx], mask[idx], rng, pick(cells, idx), pick(maps, idx))
         return loss_fn
 
     key = identity(cfg, autoencoder, lm)
@@ -91,13 +95,24 @@ def train_diffusion(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: 
         state = load_if_released(spec.weights_name(cfg.env), key)   # corrupt ones raise
         if state is None:
             return _grown_from_ungrounded(cfg, autoencoder, lm, model, cache, training_data) or \
-                _from_legacy_scene(cfg)
+                _from_own_maps(cfg, autoencoder, lm, spec) or _from_legacy_scene(cfg)
         # only the EMA ships: the raw network restarts from it, which costs little this late in training
         save_snapshot(cache, key, int(state["ema_updates"]), state)
         return {**state, **net_from_ema(state)}, TrainLog.from_curve(spec.released_info(cfg.env)["training_curve"])
 
     return train_resumable("video_diffusion", key, CODE_VERSION, model, make_loss, cfg.steps, cfg.lr, 0.0,
                            cfg.seed, minutes, cache, after_step=after_step, extendable=True, warm_start=from_release)
+
+
+def _from_own_maps(cfg: DiffusionConfig, autoencoder, lm, spec) -> tuple[dict, TrainLog] | None:
+    """A model that reads the demonstrations' maps in training (`map_labels`) continues from the released
+    one that read its own head's, with its log: the same network, given more precise maps."""
+    if cfg.map_labels == "own":
+        return None
+    state = load_if_released(spec.weights_name(cfg.env), identity(replace(cfg, map_labels="own"), autoencoder, lm))
+    if state is None:
+        return None
+    return {**state, **net_from_ema(state)}, TrainLog.from_curve(spec.released_info(cfg.env)["training_curve"])
 
 
 def _from_legacy_scene(cfg: DiffusionConfig) -> tuple[dict, TrainLog] | None:

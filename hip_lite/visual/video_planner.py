@@ -11,7 +11,7 @@ import torch
 
 from hip_lite.core.text import SubgoalTokens, TextEncoder
 from hip_lite.visual import diffusion, grounding_refit, trajectory_classifier, video_autoencoder, video_diffusion
-from hip_lite.visual.grounding import COLS, PIXELS_PER_CELL, ROWS, PixelGroundingHead, frame_pixels, kinematics, suction_tips
+from hip_lite.visual.grounding import COLS, ROWS, PixelGroundingHead, bilinear_cells, frame_pixels, kinematics, suction_tips
 from hip_lite.visual.noise_model import VideoDiffusion
 from hip_lite.visual.trajectory_classifier import TrajectoryClassifier
 from hip_lite.visual.video_autoencoder import TriplaneAutoencoder, tiled_first_frames
@@ -40,13 +40,18 @@ class VideoPlanner:
 
     def sample_latents(self, observations: np.ndarray, subgoals: list[str], seed: int = 0,
                        omega: float | None = None, omega_prime: float | None = None,
-                       steps: int | None = None) -> torch.Tensor:
-        """Standardised latents z_0 (B, C, 40, 16) for first frames (B,H,W,3) and subgoal texts."""
+                       steps: int | None = None, pick_place_logits: torch.Tensor | None = None) -> torch.Tensor:
+        """Standardised latents z_0 (B, C, 40, 16) for first frames (B,H,W,3) and subgoal texts;
+        `pick_place_logits` (B, 2, 192) given: the pick and place maps of those scores instead of the
+        planner's (a probe of how well the video model follows its maps: `plan_evaluation.oracle_map_logits`)."""
         omega = self.omega if omega is None else omega
         omega_prime = self.omega_prime if omega_prime is None else omega_prime
         first, text, mask = self.conditioning(observations, subgoals)
         log_prob = None if self.classifier is None else self.classifier.log_prob
-        denoise = self.model.denoiser(first, text, mask, self.grounding_logits(observations, first, text, mask))
+        logits = self.grounding_logits(observations, first, text, mask)
+        if pick_place_logits is not None:
+            logits = torch.cat([pick_place_logits, logits[:, pick_place_logits.shape[1]:]], 1)
+        denoise = self.model.denoiser(first, text, mask, logits)
         return diffusion.ddim_sample(denoise, tuple(first.shape), steps or self.steps,
                                      omega, log_prob, omega_prime, torch.Generator().manual_seed(seed))
 
@@ -131,12 +136,6 @@ def map_log_likelihood(maps: np.ndarray, pixels: np.ndarray) -> float:
     centres: how well a pick and place position (2, 2) agree with the grounding head's maps (2, 12, 16)."""
     total = 0.0
     for cell_map, (col, row) in zip(maps, pixels):
-        x = float(np.clip(col / PIXELS_PER_CELL - 0.5, 0, COLS - 1))      # cell coordinates, centres at integers
-        y = float(np.clip(row / PIXELS_PER_CELL - 0.5, 0, ROWS - 1))
-        x0, y0 = min(int(x), COLS - 2), min(int(y), ROWS - 2)
-        fx, fy = x - x0, y - y0
-        value = ((1 - fy) * ((1 - fx) * cell_map[y0, x0] + fx * cell_map[y0, x0 + 1])
-                 + fy * ((1 - fx) * cell_map[y0 + 1, x0] + fx * cell_map[y0 + 1, x0 + 1]))
+        value = sum(weight * cell_map.flat[cell] for cell, weight in bilinear_cells(col, row))
         total += float(np.log(value + 1e-12))
     return total
-

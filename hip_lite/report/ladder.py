@@ -45,6 +45,7 @@ RUNGS = (
     Rung("compliant cup", "compliant", "the suction cup engages a surface up to 2.5 cm under its face (same models)"),
     Rung("larger objects", "calibrated", "objects 1.25x larger, tolerances in proportion; every model retrained"),
     Rung("sub-cell maps", "calibrated", "the pick / place head fitted to where in its cell each point is, not the cell"),
+    Rung("maps in training", "calibrated", "the video model trained on reading the demonstrations' own sub-cell maps"),
 )
 
 
@@ -124,12 +125,14 @@ def committed_rungs(env: str) -> list[dict]:
 
 
 def rung_summary(row: dict) -> dict:
-    """One rung's headline numbers: plan success and closed-loop success (in %, mean over seeds) per planner,
-    and the minutes of training recorded with the models it read."""
+    """One rung's headline numbers: plan success (also given the oracle's sub-cell maps, where measured) and
+    closed-loop success (in %, mean over seeds) per planner, and the minutes of training recorded with the
+    models it read."""
     loop = {planner: 100 * float(np.mean(v["success"])) for planner, v in row["loop"].items()}
     trained = [m for m in row["training_minutes"].values() if m is not None]
+    given = (row.get("given_oracle_maps") or {}).get("bilinear")     # measured from the "sub-cell maps" rung on
     return {"rung": row["name"], "change": row["change"], "plan_success": 100 * row["plan_success"], **loop,
-            "training_minutes": round(sum(trained), 1)}
+            "plan_success_oracle_maps": None if given is None else 100 * given, "training_minutes": round(sum(trained), 1)}
 
 
 def ladder_figure(ladders: dict[str, list[dict]]):

@@ -25,6 +25,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from hip_lite.core.scales import get_scale
+from hip_lite.core.scene import calibrated
 from hip_lite.core.text import TEXT_TOKENS, TextEncoder
 from hip_lite.core.weights import fingerprint
 from hip_lite.envs import domain_settings
@@ -75,6 +76,8 @@ _DEFAULT_OMITTED = {"condition": "subgoal", "map_labels": "own"}
 def diffusion_config(env: str, scale: str) -> DiffusionConfig:
     """`full` (the domain's step budget: `envs.SETTINGS`) or `ci` (a tiny net for 100 steps)."""
     full = DiffusionConfig(env=env, **domain_settings(env).diffusion)
+    if calibrated(env):   # trained on from the release that read its own head's maps (`_from_own_maps`)
+        full = replace(full, map_labels="bilinear")
     if get_scale(scale).name == "full":
         return full
     # ci: a tiny net for 100 steps; lr 1e-3 so that its loss visibly falls in that time (at 3e-4 it

@@ -81,6 +81,36 @@ def test_bilinear_labels_say_where_inside_its_cell_a_point_is():
     assert grounding.cells_of_points(points.numpy()).tolist() == [[1 * 16 + 2, 5 * 16 + 8], [-1, 0]]
 
 
+def test_point_maps_are_one_sharp_spot_where_the_map_points():
+    """A map that hesitates between two places becomes the sub-cell map of the point around its peak;
+    a map that already is one stays as it is."""
+    points = torch.tensor([[[10.0, 7.0], [33.3, 21.9]]])
+    sharp = grounding.bilinear_targets(points)
+    assert torch.allclose(grounding.point_logits((sharp + 1e-9).log()).exp(), sharp, atol=1e-6)
+    far = grounding.bilinear_targets(torch.tensor([[[50.0, 40.0], [5.0, 40.0]]]))
+    torn = (0.6 * sharp + 0.4 * far + 1e-9).log()                       # most of it at `points`, some far off
+    point = grounding.point_logits(torn).exp()
+    assert torch.allclose(point, sharp, atol=1e-5)
+    assert torch.allclose(grounding.map_points(torn.softmax(-1)), points, atol=1e-4)
+
+
+def test_context_layers_widen_what_a_key_sees():
+    """With the plain keys a pixel 24 columns away leaves a cell's score unchanged; with two dilated
+    layers (`context=2`) it changes it. The plain head keeps the first releases' weight names."""
+    torch.manual_seed(0)
+    frames, text, mask = torch.zeros(1, 3, 48, 64), torch.randn(1, 6, 8), torch.ones(1, 6, dtype=torch.bool)
+    moved = frames.clone()
+    moved[0, :, 20:24, 56:60] = 1.0                                     # cells (5, 14); probe cell (5, 8)
+    for context, sees in ((0, False), (2, True)):
+        head = grounding.PixelGroundingHead(8, context=context)
+        cell = 5 * grounding.COLS + 8
+        changed = (head.logits(moved, text, mask)[0, :, cell] - head.logits(frames, text, mask)[0, :, cell]).abs().max()
+        assert (changed > 1e-6) == sees, context
+    plain = set(grounding.PixelGroundingHead(8).state_dict())
+    assert plain == set(grounding.PixelGroundingHead(8, dim=32, width=64, context=0).state_dict())
+    assert len(set(grounding.PixelGroundingHead(8, context=2).state_dict()) - plain) == 4   # 2 convs x (weight, bias)
+
+
 def test_soft_labels_train_as_cross_entropy_and_skip_missing_points():
     torch.manual_seed(0)
     head = grounding.GroundingHead(latent_channels=4, text_dim=4, heads=2, dim=16, width=32)
@@ -231,6 +261,19 @@ def test_given_maps_reach_the_noise_model_in_place_of_its_heads():
     plain = model.ema(z, k, first, text, mask)
     assert torch.allclose(model.ema(z, k, first, text, mask, own), plain)
     assert not torch.allclose(model.ema(z, k, first, text, mask, own.roll(17, -1)), plain)
+
+
+def test_a_model_trained_on_point_maps_reads_the_refit_heads_as_point_maps():
+    torch.manual_seed(0)
+    head = grounding.PixelGroundingHead(8)
+    first, text = torch.randn(2, 4, 40, 16), torch.randn(2, 6, 8)
+    mask, observations = torch.ones(2, 6, dtype=torch.bool), np.zeros((2, 48, 64, 3), np.uint8)
+    refit = head.logits(grounding.frame_pixels(observations), text, mask)
+    for labels, expected in (("own", refit), ("bilinear", grounding.point_logits(refit))):
+        model = VideoDiffusion(DiffusionConfig(width=16, heads=2, grounding_heads=3, map_labels=labels), 4, 8)
+        planner = vp.VideoPlanner(None, model, None, pick_place_head=head)
+        logits = planner.grounding_logits(observations, first, text, mask)
+        assert torch.equal(logits[:, :2], expected) and logits.shape == (2, 3, 192)
 
 
 @pytest.mark.slow

@@ -46,6 +46,7 @@ RUNGS = (
     Rung("larger objects", "calibrated", "objects 1.25x larger, tolerances in proportion; every model retrained"),
     Rung("sub-cell maps", "calibrated", "the pick / place head fitted to where in its cell each point is, not the cell"),
     Rung("maps in training", "calibrated", "the video model trained on reading the demonstrations' own sub-cell maps"),
+    Rung("point maps", "calibrated", "the planner reads the head's maps as the sub-cell map of the point each names"),
 )
 
 

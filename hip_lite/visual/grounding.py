@@ -180,17 +180,24 @@ class PixelGroundingHead(GroundingHead):
     other tasks' pick cells than the video model's own head, whose maps it replaces for the supervised
     heads (the free ones stay the video model's)."""
 
-    def __init__(self, text_dim: int, dim: int = 32, width: int = 64):
+    def __init__(self, text_dim: int, dim: int = 32, width: int = 64, context: int = 0):
         super().__init__(3, text_dim, len(TARGETS), dim, width)     # RGB in place of latent channels
+        if context:
+            self.keys = self._keys(5, width, len(TARGETS) * dim, context)
         ys, xs = torch.meshgrid(torch.linspace(-1, 1, 48), torch.linspace(-1, 1, 64), indexing="ij")
         self.register_buffer("pixel_coords", torch.stack([ys, xs])[None])
 
     @staticmethod
-    def _keys(inputs: int, width: int, out: int) -> nn.Module:
+    def _keys(inputs: int, width: int, out: int, context: int = 0) -> nn.Module:
+        """`context` dilated convolutions (dilation 2, 4, ...) at 12 x 16 widen what each cell's key sees: the
+        plain keys see 17 x 17 pixels, about half the calibrated brown box's length, and miss its middle by 2.4 px
+        (median); with dilations 2 and 4 a key sees 65 pixels."""
+        wide = [layer for d in (2 ** (i + 1) for i in range(context))
+                for layer in (nn.Conv2d(width, width, 3, padding=d, dilation=d), nn.SiLU())]
         return nn.Sequential(nn.Conv2d(inputs, 32, 3, padding=1), nn.SiLU(),            # RGB + (y, x)
                              nn.Conv2d(32, width, 3, stride=2, padding=1), nn.SiLU(),       # 24 x 32
                              nn.Conv2d(width, width, 3, stride=2, padding=1), nn.SiLU(),    # 12 x 16
-                             nn.Conv2d(width, width, 3, padding=1), nn.SiLU(), nn.Conv2d(width, out, 1))
+                             nn.Conv2d(width, width, 3, padding=1), nn.SiLU(), *wide, nn.Conv2d(width, out, 1))
 
     def logits(self, frames: torch.Tensor, text: torch.Tensor, text_mask: torch.Tensor) -> torch.Tensor:
         """(B, 2, 192) cell scores; `frames` are first frames as `frame_pixels` gives them (B, 3, 48, 64)."""
@@ -292,6 +299,14 @@ def point_accuracy(head: GroundingHead, first, text, text_mask, points: torch.Te
         known = ~torch.isnan(distance[:, j])
         out[f"{target}_px"] = float(distance[known, j].median())
     return out
+
+
+def point_logits(logits: torch.Tensor) -> torch.Tensor:
+    """(B, heads, 192) scores whose maps are the bilinear maps (`bilinear_targets`) of the points that
+    `logits`' maps name (`map_points`): one sharp spot each, the kind of map a video model trained on the
+    demonstrations' own points (`map_labels` "bilinear") read in training. A soft map that hesitates
+    between two white blocks, read as it is, gives a plan that goes to neither."""
+    return (bilinear_targets(map_points(logits.softmax(-1))) + 1e-9).log()
 
 
 def map_points(maps: torch.Tensor) -> torch.Tensor:

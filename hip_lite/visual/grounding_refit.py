@@ -68,6 +68,11 @@ def labels(cfg: dict, points: torch.Tensor) -> torch.Tensor:
     return torch.from_numpy(cells_of_points(points.numpy()))
 
 
+def build_head(cfg: dict, lm: TextEncoder) -> PixelGroundingHead:
+    """The head `cfg` fits: wider keys (`context` dilated layers) where it says so (the first releases: none)."""
+    return PixelGroundingHead(lm.cfg.dim, context=cfg.get("context", 0))
+
+
 def head_inputs(lm: TextEncoder, env: str, sets: list[tuple]) -> tuple[torch.Tensor, ...]:
     """(first frames as pixels, word states, mask, pick / place pixels) of every clip of the oracle
     datasets `sets`."""
@@ -93,7 +98,7 @@ def refit(lm: TextEncoder, cfg: dict, cache: ArtifactCache | None = None) -> dic
         if cfg.get("targets", "cell") == "cell":
             val[3] = labels(cfg, val[3])
         torch.manual_seed(cfg["seed"])
-        head, log = PixelGroundingHead(lm.cfg.dim), TrainLog()
+        head, log = build_head(cfg, lm), TrainLog()
         curve = fit_early_stopped(head, (first, text, mask, labels(cfg, points)), tuple(val), cfg["steps"],
                                   cfg["lr"], cfg["batch"], cfg["check_every"], cfg["seed"], log)
         return {"state": head.state_dict(), "curve": curve, "after": validation_scores(head, *val), "log": log,
@@ -116,7 +121,7 @@ def train_refit(cfg: dict, lm: TextEncoder, minutes: float | None = None, worker
         f"; median distance pick {found['pick_px']:.2f} / place {found['place_px']:.2f} px"
     print(f"validation cells found (exact) by the refit head: pick {found['pick_exact']:.3f}, "
           f"place {found['place_exact']:.3f}{distance} ({result['clips']:,} training clips, {result['seconds']:.0f} s)")
-    head = PixelGroundingHead(lm.cfg.dim)
+    head = build_head(cfg, lm)
     head.load_state_dict(result["state"])
     record = {"training_seconds": result["seconds"], "validation_curve": result["curve"],
               "validation_after": result["after"], "clips": result["clips"]}
@@ -124,7 +129,7 @@ def train_refit(cfg: dict, lm: TextEncoder, minutes: float | None = None, worker
 
 
 MODEL = TrainedModel("grounding-refit", "grounding_refit-{env}", config=refit_config,
-                     build=lambda cfg, lm: PixelGroundingHead(lm.cfg.dim), identity=_identity, train=train_refit)
+                     build=build_head, identity=_identity, train=train_refit)
 
 
 def load_released(env: str, lm: TextEncoder) -> PixelGroundingHead | None:

@@ -11,7 +11,8 @@ import torch
 
 from hip_lite.core.text import SubgoalTokens, TextEncoder
 from hip_lite.visual import diffusion, grounding_refit, trajectory_classifier, video_autoencoder, video_diffusion
-from hip_lite.visual.grounding import COLS, ROWS, PixelGroundingHead, bilinear_cells, frame_pixels, kinematics, suction_tips
+from hip_lite.visual.grounding import (COLS, ROWS, PixelGroundingHead, bilinear_cells, frame_pixels, kinematics,
+                                       point_logits, suction_tips)
 from hip_lite.visual.noise_model import VideoDiffusion
 from hip_lite.visual.trajectory_classifier import TrajectoryClassifier
 from hip_lite.visual.video_autoencoder import TriplaneAutoencoder, tiled_first_frames
@@ -58,13 +59,17 @@ class VideoPlanner:
     @torch.no_grad()
     def grounding_logits(self, observations: np.ndarray, first, text, mask) -> torch.Tensor | None:
         """(B, heads, 192) cell scores of the maps the noise model reads: its own head's, with the pick and
-        place heads' replaced by `pick_place_head`'s where there is one; None for a model without maps."""
+        place heads' replaced by `pick_place_head`'s where there is one; None for a model without maps. A
+        model trained on the maps of the demonstrations' points (`map_labels` "bilinear") reads the refit
+        head's maps as such a map of the point each names (`grounding.point_logits`)."""
         if self.model.ema.grounding is None:
             return None
         own = self.model.ema.grounding.logits(first, text, mask)
         if self.pick_place_head is None:
             return own
         refit = self.pick_place_head.logits(frame_pixels(observations), text, mask)
+        if self.model.cfg.map_labels == "bilinear":
+            refit = point_logits(refit)
         return torch.cat([refit, own[:, refit.shape[1]:]], 1)
 
     @torch.no_grad()

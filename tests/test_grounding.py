@@ -294,6 +294,15 @@ def test_the_released_planner_reads_the_refit_pick_and_place_maps():
     assert grounding_refit.load_released("kitchen-tasks", planner.tokens.lm) is None
 
 
+def test_the_calibrated_paint_block_release_is_the_wider_head(monkeypatch):
+    """The released calibrated head matches its config (two dilated layers: `context`), so the planner loads it."""
+    monkeypatch.setenv("HIP_LITE_SCENE", "calibrated")
+    assert grounding_refit.refit_config("paint-block", "full")["context"] == 2
+    head = grounding_refit.load_released("paint-block", language.load_released())
+    dilations = [m.dilation for m in head.keys if isinstance(m, torch.nn.Conv2d) and m.dilation != (1, 1)]
+    assert dilations == [(2, 2), (4, 4)]
+
+
 @pytest.mark.slow
 def test_the_refit_runs_at_ci_scale(tmp_path, capsys):
     cfg = grounding_refit.refit_config("paint-block", "ci")

@@ -47,6 +47,7 @@ RUNGS = (
     Rung("sub-cell maps", "calibrated", "the pick / place head fitted to where in its cell each point is, not the cell"),
     Rung("maps in training", "calibrated", "the video model trained on reading the demonstrations' own sub-cell maps"),
     Rung("point maps", "calibrated", "the planner reads the head's maps as the sub-cell map of the point each names"),
+    Rung("wider head", "calibrated", "the pick / place head's keys see 65 pixels, the whole brown box (was 17)"),
 )
 
 

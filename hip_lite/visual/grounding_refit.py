@@ -21,6 +21,10 @@ plans no better than with the head's (0.62 of notebook 03's unseen calibrated pa
 The noise model reads where inside a cell its maps point. So the refit head is fitted to those soft labels
 (`targets: "bilinear"`) and kept by the pixel distance of its maps' points (`grounding.map_points`); the
 first releases, fitted to cells, keep their config until they are refit.
+
+Wider keys. Where a block goes "in the brown box", the place is the box's middle, and the calibrated box is
+~30 pixels long: keys that see 17 pixels cannot find its middle (2.4 px median error, against 0.6 for the
+other places). The calibrated head has two dilated layers more (`context: 2`; 65 pixels).
 """
 from __future__ import annotations
 
@@ -55,7 +59,7 @@ def refit_config(env: str, scale: str) -> dict:
            "validation": (100 if full else 8, VALIDATION_SEED, "seen"), "steps": 4000 if full else 50,
            "lr": 1e-3, "batch": 64 if full else 32, "check_every": 250 if full else 25, "seed": 0}
     # the legacy scene's released heads were fitted to cells and stay so until they are refit
-    return {**cfg, "targets": "bilinear"} if calibrated(env) else cfg
+    return {**cfg, "targets": "bilinear", "context": 2} if calibrated(env) else cfg
 
 
 def labels(cfg: dict, points: torch.Tensor) -> torch.Tensor:
@@ -69,7 +73,7 @@ def labels(cfg: dict, points: torch.Tensor) -> torch.Tensor:
 
 
 def build_head(cfg: dict, lm: TextEncoder) -> PixelGroundingHead:
-    """The head `cfg` fits: wider keys (`context` dilated layers) where it says so (the first releases: none)."""
+    """The head `cfg` fits: wider keys (`context` dilated layers) where it says so."""
     return PixelGroundingHead(lm.cfg.dim, context=cfg.get("context", 0))
 
 

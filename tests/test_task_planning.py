@@ -10,6 +10,7 @@ from hip_lite.envs.base import words
 from hip_lite.envs.datasets import OracleDataset, load_dataset
 from hip_lite.task import language, proposer
 from hip_lite.task import subgoal_classifier as tp
+from hip_lite.visual import grounding_refit
 
 
 @pytest.fixture(scope="module")
@@ -192,9 +193,17 @@ def test_later_config_fields_leave_older_identities_alone(small_lm):
     cfg = tp.classifier_config("paint-block", "full")
     plain = tp._identity(cfg, tp.make_classifier(cfg, 4, 4), small_lm)
     assert "readout" not in plain and "mirror" not in plain      # the released paint-block f_phi still loads
+    assert "extra_tasks" not in plain
     cfg = tp.classifier_config("object-arrange", "full")
     oa = tp._identity(cfg, tp.make_classifier(cfg, 4, 4), small_lm)
     assert oa["readout"] == "decoder" and oa["mirror"] is True and "frame_encoder" in oa
+
+
+def test_the_calibrated_f_phi_reads_the_refit_heads_extra_tasks(monkeypatch):
+    monkeypatch.setenv("HIP_LITE_SCENE", "calibrated")
+    extra = tp.classifier_config("paint-block", "full").extra_tasks
+    assert extra == grounding_refit.refit_config("paint-block", "full")["train"][1][0] > 0   # one dataset for both
+    assert tp.classifier_config("paint-block", "ci").extra_tasks == 0
 
 
 def test_decoder_keeps_its_pretrained_frame_encoder_frozen():

@@ -54,12 +54,18 @@ def refit_config(env: str, scale: str) -> dict:
     (`targets`, where not the first releases' cells: `labels`)."""
     full = get_scale(scale).name == "full"
     train_tasks = diffusion_config(env, scale).train_tasks
-    extra = (domain_settings(env).refit_tasks or OTHER_REFIT_TASKS) if full else 16
+    extra = extra_seen_tasks(env) if full else 16
     cfg = {"env": env, "train": [(train_tasks, 0, "seen"), (extra, EXTRA_SEED, "seen")],
            "validation": (100 if full else 8, VALIDATION_SEED, "seen"), "steps": 4000 if full else 50,
            "lr": 1e-3, "batch": 64 if full else 32, "check_every": 250 if full else 25, "seed": 0}
     # the legacy scene's released heads were fitted to cells and stay so until they are refit
     return {**cfg, "targets": "bilinear", "context": 2} if calibrated(env) else cfg
+
+
+def extra_seen_tasks(env: str) -> int:
+    """How many seen tasks of seed `EXTRA_SEED` the full-scale refit reads beside the video model's (f_phi
+    of the calibrated scene reads the same dataset)."""
+    return domain_settings(env).refit_tasks or OTHER_REFIT_TASKS
 
 
 def labels(cfg: dict, points: torch.Tensor) -> torch.Tensor:

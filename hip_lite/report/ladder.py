@@ -24,6 +24,7 @@ import numpy as np
 
 from hip_lite.core.figures import load_result, save_result
 from hip_lite.core.scene import SCENE_ENV_VAR, active_scene, run_in_scene
+from hip_lite.envs import domain_settings
 from hip_lite.report import runtime
 from hip_lite.planners.evaluation import completion_after, evaluate
 
@@ -139,19 +140,25 @@ def rung_summary(row: dict) -> dict:
 
 
 def ladder_figure(ladders: dict[str, list[dict]]):
-    """One panel per domain: plan success and closed-loop success of each planner, rung by rung."""
-    fig, axes = plt.subplots(1, len(ladders), figsize=(5.2 * len(ladders), 3.1), sharey=True, squeeze=False)
+    """One panel per domain: plan success and closed-loop success of each planner, rung by rung, with the
+    paper's unseen-task success of each planner as a dashed line."""
+    most = max(len(rows) for rows in ladders.values())
+    fig, axes = plt.subplots(1, len(ladders), figsize=(max(5.2, 0.75 * most) * len(ladders), 3.6), sharey=True,
+                             squeeze=False)
     for ax, (env, rows) in zip(axes[0], ladders.items()):
         summaries = [rung_summary(r) for r in rows]
         keys = ["plan_success", *LOOP_PLANNERS]
         width = 0.8 / len(keys)
         for k, key in enumerate(keys):
-            ax.bar(np.arange(len(rows)) + (k - (len(keys) - 1) / 2) * width, [s.get(key, np.nan) for s in summaries],
-                   width, label=key.replace("_", " ") if key == "plan_success" else f"{key} (closed loop)")
-        ax.set_xticks(range(len(rows)), [s["rung"] for s in summaries])
+            bars = ax.bar(np.arange(len(rows)) + (k - (len(keys) - 1) / 2) * width, [s.get(key, np.nan) for s in summaries],
+                          width, label=key.replace("_", " ") if key == "plan_success" else f"{key} (closed loop)")
+            paper = domain_settings(env).paper_success.get((key, "unseen"))
+            if paper:   # the paper's unseen-task success of the same planner, for scale
+                ax.axhline(paper[0], color=bars.patches[0].get_facecolor(), linestyle="--", linewidth=1)
+        ax.set_xticks(range(len(rows)), [s["rung"] for s in summaries], rotation=30, ha="right", fontsize=8)
         ax.set_title(env)
     axes[0][0].set_ylabel("success (%)")
-    axes[0][-1].legend(fontsize=8)
+    axes[0][-1].legend(fontsize=8, title="dashed: the paper's", title_fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1))
     fig.tight_layout()
     return fig
 

@@ -49,5 +49,16 @@ def domain_settings(name: str) -> DomainSettings:
     return SETTINGS[name]
 
 
-__all__ = ["DOMAINS", "SETTINGS", "SPLITS", "Domain", "DomainSettings", "TabletopEnv", "check_split",
-           "domain_settings", "get_domain"]
+# More seen tasks than the video model's (seed 0): the pick / place head is refit on them at full scale
+# (`visual.grounding_refit`), and the calibrated scene's f_phi reads the same dataset.
+EXTRA_SEED = 1
+OTHER_REFIT_TASKS = 3000   # how many, for a domain whose planner keeps the video model's own head
+
+
+def extra_seen_tasks(name: str) -> int:
+    """How many seen tasks of seed `EXTRA_SEED` the domain's full-scale refit reads."""
+    return domain_settings(name).refit_tasks or OTHER_REFIT_TASKS
+
+
+__all__ = ["DOMAINS", "EXTRA_SEED", "SETTINGS", "SPLITS", "Domain", "DomainSettings", "TabletopEnv", "check_split",
+           "domain_settings", "extra_seen_tasks", "get_domain"]

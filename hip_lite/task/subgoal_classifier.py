@@ -23,12 +23,12 @@ from hip_lite.core.scales import get_scale
 from hip_lite.core.scene import calibrated
 from hip_lite.core.training import TrainResult, train_resumable
 from hip_lite.core.weights import fingerprint
-from hip_lite.envs import domain_settings
+from hip_lite.envs import EXTRA_SEED, domain_settings, extra_seen_tasks
 from hip_lite.envs.base import words
 from hip_lite.envs.datasets import OracleDataset, load_dataset, valid_next_steps
 from hip_lite.task.language import LanguageModel
 from hip_lite.task.proposer import LMProposer
-from hip_lite.visual import grounding_refit, video_autoencoder
+from hip_lite.visual import video_autoencoder
 
 CODE_VERSION = "subgoal-classifier-3"  # 2: goal <sep> summary state; 3: per-word candidate states in context
 
@@ -49,7 +49,7 @@ class ClassifierConfig:
     mirror: bool = False      # also train on left-right / front-back mirror images (what is in a box survives)
     goal_context: bool = True  # read each candidate after the goal, and the goal's features (`TextFeatures`);
                                # False: the candidate alone and no goal, f_phi(x, w_j)
-    extra_tasks: int = 0      # more seen tasks (seed `grounding_refit.EXTRA_SEED`) beside `train_tasks`
+    extra_tasks: int = 0      # more seen tasks (seed `envs.EXTRA_SEED`) beside `train_tasks`
 
 
 # Fields added after the first f_phi releases: left out of the identity at these values, so that
@@ -62,7 +62,7 @@ def classifier_config(env: str, scale: str, train_tasks: int | None = None) -> C
     100 steps of 32 rows: a third of the 150 x 64 it was, which learned no better on unseen rows)."""
     full = ClassifierConfig(env=env, **domain_settings(env).classifier)
     if calibrated(env):   # 4x the rows: the refit head's extra seen tasks (their dataset is generated once for both)
-        full = replace(full, extra_tasks=grounding_refit.extra_seen_tasks(env))
+        full = replace(full, extra_tasks=extra_seen_tasks(env))
     cfg = full if get_scale(scale).name == "full" else replace(full, train_tasks=get_scale(scale).train_tasks,
                                                                  steps=100, batch_size=32, extra_tasks=0)
     return cfg if train_tasks is None else replace(cfg, train_tasks=train_tasks)
@@ -229,7 +229,7 @@ def train_classifier(cfg: ClassifierConfig, lm: LanguageModel, minutes: float | 
     model = make_classifier(cfg, text.goal_dim, text.candidate_dim)
 
     def make_loss(_):
-        sets = [(cfg.train_tasks, cfg.seed)] + ([(cfg.extra_tasks, grounding_refit.EXTRA_SEED)] if cfg.extra_tasks else [])
+        sets = [(cfg.train_tasks, cfg.seed)] + ([(cfg.extra_tasks, EXTRA_SEED)] if cfg.extra_tasks else [])
         parts = [classify_tensors(load_dataset(cfg.env, n, seed=seed, workers=workers, cache=cache), text)
                  for n, seed in sets]
         images, goal, cand, labels = (torch.cat(column) for column in zip(*parts))

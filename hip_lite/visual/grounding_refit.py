@@ -38,15 +38,14 @@ from hip_lite.core.scales import get_scale
 from hip_lite.core.text import SubgoalTokens, TextEncoder
 from hip_lite.core.training import TrainLog, TrainResult
 from hip_lite.core.weights import WeightsError, fingerprint
-from hip_lite.envs import domain_settings
+from hip_lite.envs import EXTRA_SEED, domain_settings, extra_seen_tasks
 from hip_lite.envs.datasets import load_dataset
 from hip_lite.core.scene import calibrated
 from hip_lite.visual.grounding import (PixelGroundingHead, bilinear_targets, cells_of_points, dataset_points,
                                        fit_early_stopped, frame_pixels, validation_scores)
 from hip_lite.visual.noise_model import diffusion_config
 
-OTHER_REFIT_TASKS = 3000   # extra seen tasks at full scale for a domain whose planner keeps its own head
-EXTRA_SEED, VALIDATION_SEED = 1, 5   # the video model trained on seed 0's tasks
+VALIDATION_SEED = 5   # the video model trained on seed 0's tasks, the refit on those and `EXTRA_SEED`'s
 
 
 def refit_config(env: str, scale: str) -> dict:
@@ -60,12 +59,6 @@ def refit_config(env: str, scale: str) -> dict:
            "lr": 1e-3, "batch": 64 if full else 32, "check_every": 250 if full else 25, "seed": 0}
     # the legacy scene's released heads were fitted to cells and stay so until they are refit
     return {**cfg, "targets": "bilinear", "context": 2} if calibrated(env) else cfg
-
-
-def extra_seen_tasks(env: str) -> int:
-    """How many seen tasks of seed `EXTRA_SEED` the full-scale refit reads beside the video model's (f_phi
-    of the calibrated scene reads the same dataset)."""
-    return domain_settings(env).refit_tasks or OTHER_REFIT_TASKS
 
 
 def labels(cfg: dict, points: torch.Tensor) -> torch.Tensor:

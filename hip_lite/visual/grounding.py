@@ -182,8 +182,8 @@ class PixelGroundingHead(GroundingHead):
 
     def __init__(self, text_dim: int, dim: int = 32, width: int = 64, context: int = 0):
         super().__init__(3, text_dim, len(TARGETS), dim, width)     # RGB in place of latent channels
-        if context:
-            self.keys = self._keys(5, width, len(TARGETS) * dim, context)
+        if context:   # the same keys with dilated layers before their last projection
+            self.keys = self._keys(self.keys[0].in_channels, width, len(TARGETS) * dim, context)
         ys, xs = torch.meshgrid(torch.linspace(-1, 1, 48), torch.linspace(-1, 1, 64), indexing="ij")
         self.register_buffer("pixel_coords", torch.stack([ys, xs])[None])
 

@@ -5,10 +5,14 @@ import pytest
 import torch
 
 from hip_lite.core.cache import ArtifactCache
+from hip_lite.core.scales import FRAMES_PER_SUBGOAL
 from hip_lite.envs import DOMAINS, get_domain
 from hip_lite.envs.base import words
-from hip_lite.envs.datasets import OracleDataset, load_dataset
-from hip_lite.task import language, proposer
+from hip_lite.envs.datasets import DatasetConfig, OracleDataset, load_dataset
+from hip_lite.envs.oracle import oracle_states
+from hip_lite.envs.paint_block import COLORS
+from hip_lite.envs.robot import actions_from_states
+from hip_lite.task import language, proposer, scene_targets
 from hip_lite.task import subgoal_classifier as tp
 from hip_lite.visual import grounding_refit
 
@@ -193,7 +197,7 @@ def test_later_config_fields_leave_older_identities_alone(small_lm):
     cfg = tp.classifier_config("paint-block", "full")
     plain = tp._identity(cfg, tp.make_classifier(cfg, 4, 4), small_lm)
     assert "readout" not in plain and "mirror" not in plain      # the released paint-block f_phi still loads
-    assert "extra_tasks" not in plain
+    assert "extra_tasks" not in plain and "aux_weight" not in plain
     cfg = tp.classifier_config("object-arrange", "full")
     oa = tp._identity(cfg, tp.make_classifier(cfg, 4, 4), small_lm)
     assert oa["readout"] == "decoder" and oa["mirror"] is True and "frame_encoder" in oa
@@ -204,6 +208,50 @@ def test_the_calibrated_f_phi_reads_the_refit_heads_extra_tasks(monkeypatch):
     extra = tp.classifier_config("paint-block", "full").extra_tasks
     assert extra == grounding_refit.refit_config("paint-block", "full")["train"][1][0] > 0   # one dataset for both
     assert tp.classifier_config("paint-block", "ci").extra_tasks == 0
+
+
+def test_the_calibrated_paint_block_f_phi_learns_the_scene_targets(monkeypatch, small_lm):
+    monkeypatch.setenv("HIP_LITE_SCENE", "calibrated")
+    cfg = tp.classifier_config("paint-block", "full")
+    assert cfg.aux_weight > 0 and cfg.steps == tp.SCENE_TARGET_STEPS
+    assert tp.classifier_config("object-arrange", "full").aux_weight == 0      # no targets there (yet)
+    model = tp.make_classifier(cfg, 4, 4)
+    assert model.scene.out_features == scene_targets.count("paint-block")
+    # a start from a release trained without the scene head keeps the head's initial weights
+    plain = {k: v for k, v in model.state_dict().items() if not k.startswith("scene.")}
+    state, _ = tp._with_initial(model, lambda: (plain, None))()
+    assert set(state) == set(model.state_dict()) and torch.equal(state["scene.weight"], model.scene.weight)
+    with pytest.raises(ValueError, match="mlp"):
+        tp.make_classifier(replace(cfg, readout="decoder"), 4, 4)
+
+
+def test_scene_targets_are_what_the_simulator_shows(paint_block):
+    """Row by row, the targets read off the subgoals agree with the blocks and bowls of the replayed scene."""
+    tasks = paint_block.sample_tasks("seen", 8, 3)
+    assert any(any(t.needs_paint) for t in tasks) and not all(all(t.needs_paint) for t in tasks)
+    goals, subgoals, index = [], [], []
+    for i, task in enumerate(tasks):
+        plan = paint_block.plan_of(task)
+        goals += [paint_block.goal_text(task)] * len(plan)
+        subgoals += plan
+        index += [i] * len(plan)
+    n = len(subgoals)
+    rows = OracleDataset(DatasetConfig("paint-block", len(tasks)), np.zeros((n, 1, 2, 2, 3), np.uint8),
+                         np.zeros((n, 1, 7), np.float32), subgoals, goals, np.array(index), [[]] * n, np.zeros(n), 0.0)
+    targets, known = scene_targets.scene_targets(rows)
+    colors = list(COLORS)
+    with paint_block.make_env() as env:
+        for i, subgoal in enumerate(subgoals):
+            if i == 0 or index[i] != index[i - 1]:
+                env.reset(tasks[index[i]])
+            blocks, bowls = set(env.block_color.values()), set(env.bowls.values())
+            assert [bool(t) for t in targets[i, :len(colors)]] == [c in blocks for c in colors], subgoal
+            assert all(bool(targets[i, len(colors) + k]) == (c in bowls)
+                       for k, c in enumerate(colors) if known[i, len(colors) + k]), subgoal
+            assert known[i, len(colors):].sum() == 3       # the goal's three colours
+            env.execute(actions_from_states(oracle_states(env, subgoal, FRAMES_PER_SUBGOAL)), render=False)
+    with pytest.raises(ValueError, match="paint-block"):
+        scene_targets.count("kitchen-tasks")
 
 
 def test_decoder_keeps_its_pretrained_frame_encoder_frozen():

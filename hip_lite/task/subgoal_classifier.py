@@ -27,6 +27,7 @@ from hip_lite.envs import EXTRA_SEED, domain_settings, extra_seen_tasks
 from hip_lite.envs.base import words
 from hip_lite.envs.datasets import OracleDataset, load_dataset, valid_next_steps
 from hip_lite.task.language import LanguageModel
+from hip_lite.task import scene_targets
 from hip_lite.task.proposer import LMProposer
 from hip_lite.visual import video_autoencoder
 
@@ -50,11 +51,16 @@ class ClassifierConfig:
     goal_context: bool = True  # read each candidate after the goal, and the goal's features (`TextFeatures`);
                                # False: the candidate alone and no goal, f_phi(x, w_j)
     extra_tasks: int = 0      # more seen tasks (seed `envs.EXTRA_SEED`) beside `train_tasks`
+    aux_weight: float = 0.0   # > 0: the image features also predict what the scene shows (`scene_targets`), this
+                              # weight on that loss beside the choice's (mlp readout only)
 
 
 # Fields added after the first f_phi releases: left out of the identity at these values, so that
 # those releases (paint-block, kitchen-tasks) still load.
-_LATER_FIELDS = {"readout": "mlp", "mirror": False, "goal_context": True, "extra_tasks": 0}
+_LATER_FIELDS = {"readout": "mlp", "mirror": False, "goal_context": True, "extra_tasks": 0, "aux_weight": 0.0}
+
+
+SCENE_TARGET_STEPS = 5000   # the scene targets' loss falls slowly at first: after 1,000 steps f_phi chose no better
 
 
 def classifier_config(env: str, scale: str, train_tasks: int | None = None) -> ClassifierConfig:
@@ -63,6 +69,8 @@ def classifier_config(env: str, scale: str, train_tasks: int | None = None) -> C
     full = ClassifierConfig(env=env, **domain_settings(env).classifier)
     if calibrated(env):   # 4x the rows: the refit head's extra seen tasks (their dataset is generated once for both)
         full = replace(full, extra_tasks=extra_seen_tasks(env))
+    if calibrated(env) and env in scene_targets.TARGETS:   # and what the scene shows, learned beside the choice
+        full = replace(full, aux_weight=1.0, steps=SCENE_TARGET_STEPS)
     cfg = full if get_scale(scale).name == "full" else replace(full, train_tasks=get_scale(scale).train_tasks,
                                                                  steps=100, batch_size=32, extra_tasks=0)
     return cfg if train_tasks is None else replace(cfg, train_tasks=train_tasks)
@@ -87,13 +95,19 @@ class SubgoalClassifier(nn.Module):
         for a, b in zip(dims[:-1], dims[1:]):
             layers += [nn.Linear(a, b), nn.SiLU()]
         self.mlp = nn.Sequential(*layers, nn.Linear(dims[-1], 1))
+        # what the scene shows, from the same image features (training only: `scene_targets`)
+        self.scene = nn.Linear(cfg.encoder.feature_dim, scene_targets.count(cfg.env)) if cfg.aux_weight else None
 
     def forward(self, images: torch.Tensor, goal: torch.Tensor, candidates: torch.Tensor,
                 mask: torch.Tensor | None = None) -> torch.Tensor:
         """images (B,H,W,3) uint8, goal (B,dg), candidates (B,M,dc), mask (B,M) bool -> logits (B,M)."""
+        return self.score(self.image(images), goal, candidates, mask)
+
+    def score(self, features: torch.Tensor, goal: torch.Tensor, candidates: torch.Tensor,
+              mask: torch.Tensor | None = None) -> torch.Tensor:
+        """`forward` from the image features (B, feature_dim)."""
         M = candidates.shape[1]
-        joint = torch.cat([self.image(images)[:, None].expand(-1, M, -1), goal[:, None].expand(-1, M, -1),
-                           candidates], dim=-1)
+        joint = torch.cat([features[:, None].expand(-1, M, -1), goal[:, None].expand(-1, M, -1), candidates], dim=-1)
         logits = self.mlp(joint).squeeze(-1)
         return logits if mask is None else logits.masked_fill(~mask, float("-inf"))
 
@@ -152,6 +166,8 @@ def make_classifier(cfg: ClassifierConfig, goal_dim: int, candidate_dim: int) ->
     raises ValueError listing the valid readouts."""
     if cfg.readout == "mlp":
         return SubgoalClassifier(cfg, goal_dim, candidate_dim)
+    if cfg.aux_weight:
+        raise ValueError("the auxiliary scene targets (aux_weight) are read from the mlp readout's image features")
     if cfg.readout == "decoder":
         autoencoder = video_autoencoder.load_released(cfg.env)
         return CandidateDecoder(cfg, goal_dim, candidate_dim, autoencoder.frame_encoder, 2 * autoencoder.cfg.width)
@@ -230,19 +246,35 @@ def train_classifier(cfg: ClassifierConfig, lm: LanguageModel, minutes: float | 
 
     def make_loss(_):
         sets = [(cfg.train_tasks, cfg.seed)] + ([(cfg.extra_tasks, EXTRA_SEED)] if cfg.extra_tasks else [])
-        parts = [classify_tensors(load_dataset(cfg.env, n, seed=seed, workers=workers, cache=cache), text)
-                 for n, seed in sets]
-        images, goal, cand, labels = (torch.cat(column) for column in zip(*parts))
+        datasets = [load_dataset(cfg.env, n, seed=seed, workers=workers, cache=cache) for n, seed in sets]
+        images, goal, cand, labels = (torch.cat(column) for column in zip(*(classify_tensors(d, text) for d in datasets)))
+        if cfg.aux_weight:
+            scene, known = (torch.cat(column) for column in zip(*map(scene_targets.scene_targets, datasets)))
 
         def loss_fn(net, rng):
             idx = torch.from_numpy(rng.integers(0, len(labels), cfg.batch_size))
             x = mirrored(images[idx], rng) if cfg.mirror else images[idx]
-            return F.cross_entropy(net(x, goal[idx], cand[idx]), labels[idx])
+            if not cfg.aux_weight:
+                return F.cross_entropy(net(x, goal[idx], cand[idx]), labels[idx])
+            features = net.image(x)
+            seen = F.binary_cross_entropy_with_logits(net.scene(features), scene[idx], reduction="none") * known[idx]
+            return (F.cross_entropy(net.score(features, goal[idx], cand[idx]), labels[idx])
+                    + cfg.aux_weight * seen.sum() / known[idx].sum())
         return loss_fn
 
     identity = _identity(cfg, model, lm)
     return train_resumable("subgoal_classifier", identity, CODE_VERSION, model, make_loss, cfg.steps, cfg.lr,
-                           cfg.weight_decay, cfg.seed, minutes, cache, warm_start=MODEL.warm_start(identity, cfg.env))
+                           cfg.weight_decay, cfg.seed, minutes, cache,
+                           warm_start=_with_initial(model, MODEL.warm_start(identity, cfg.env)))
+
+
+def _with_initial(model: nn.Module, warm_start):
+    """A warm start whose weights may lack layers the model has (the scene head of an f_phi started from a
+    release trained without it): those keep their initial values."""
+    def start():
+        warm = warm_start()
+        return None if warm is None else ({**model.state_dict(), **warm[0]}, warm[1])
+    return start
 
 
 @torch.no_grad()

@@ -225,6 +225,13 @@ def test_the_calibrated_paint_block_f_phi_learns_the_scene_targets(monkeypatch, 
         tp.make_classifier(replace(cfg, readout="decoder"), 4, 4)
 
 
+def test_the_calibrated_paint_block_release_has_its_scene_head(monkeypatch):
+    """The released calibrated f_phi matches its config (the scene head included), so the planner loads it."""
+    monkeypatch.setenv("HIP_LITE_SCENE", "calibrated")
+    model = tp.load_released("paint-block", language.load_released())
+    assert model.cfg.aux_weight > 0 and model.scene.out_features == scene_targets.count("paint-block")
+
+
 def test_scene_targets_are_what_the_simulator_shows(paint_block):
     """Row by row, the targets read off the subgoals agree with the blocks and bowls of the replayed scene."""
     tasks = paint_block.sample_tasks("seen", 8, 3)

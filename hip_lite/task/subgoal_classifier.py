@@ -4,7 +4,8 @@ The LM proposes M candidate subgoals from the goal text alone (p_LLM(w | g), `ta
 f_phi(x_{i,1}, {w_j}, g) then picks one by looking at the current observation: trained with a
 softmax cross-entropy over the M candidates, its logits estimate the log density ratios
 log p(x | w_j, g) / p(x | g) up to a shared constant, so its argmax is the candidate under which
-the observation is most likely (the density-ratio view, appendix B.1).
+the observation is most likely (the density-ratio view, appendix B.1). Where a domain has them (`scene_targets`),
+its image features may also learn, in training only, what the scene shows (`ClassifierConfig.aux_weight`).
 """
 from __future__ import annotations
 
@@ -26,8 +27,8 @@ from hip_lite.core.weights import fingerprint
 from hip_lite.envs import EXTRA_SEED, domain_settings, extra_seen_tasks
 from hip_lite.envs.base import words
 from hip_lite.envs.datasets import OracleDataset, load_dataset, valid_next_steps
-from hip_lite.task.language import LanguageModel
 from hip_lite.task import scene_targets
+from hip_lite.task.language import LanguageModel
 from hip_lite.task.proposer import LMProposer
 from hip_lite.visual import video_autoencoder
 
@@ -247,7 +248,8 @@ def train_classifier(cfg: ClassifierConfig, lm: LanguageModel, minutes: float | 
     def make_loss(_):
         sets = [(cfg.train_tasks, cfg.seed)] + ([(cfg.extra_tasks, EXTRA_SEED)] if cfg.extra_tasks else [])
         datasets = [load_dataset(cfg.env, n, seed=seed, workers=workers, cache=cache) for n, seed in sets]
-        images, goal, cand, labels = (torch.cat(column) for column in zip(*(classify_tensors(d, text) for d in datasets)))
+        columns = zip(*(classify_tensors(d, text) for d in datasets))
+        images, goal, cand, labels = (torch.cat(column) for column in columns)
         if cfg.aux_weight:
             scene, known = (torch.cat(column) for column in zip(*map(scene_targets.scene_targets, datasets)))
 
@@ -257,9 +259,9 @@ def train_classifier(cfg: ClassifierConfig, lm: LanguageModel, minutes: float | 
             if not cfg.aux_weight:
                 return F.cross_entropy(net(x, goal[idx], cand[idx]), labels[idx])
             features = net.image(x)
-            seen = F.binary_cross_entropy_with_logits(net.scene(features), scene[idx], reduction="none") * known[idx]
+            shown = F.binary_cross_entropy_with_logits(net.scene(features), scene[idx], reduction="none") * known[idx]
             return (F.cross_entropy(net.score(features, goal[idx], cand[idx]), labels[idx])
-                    + cfg.aux_weight * seen.sum() / known[idx].sum())
+                    + cfg.aux_weight * shown.sum() / known[idx].sum())
         return loss_fn
 
     identity = _identity(cfg, model, lm)

@@ -210,7 +210,7 @@ def test_the_calibrated_f_phi_reads_the_refit_heads_extra_tasks(monkeypatch):
     assert tp.classifier_config("paint-block", "ci").extra_tasks == 0
 
 
-def test_the_calibrated_paint_block_f_phi_learns_the_scene_targets(monkeypatch, small_lm):
+def test_the_calibrated_paint_block_f_phi_learns_the_scene_targets(monkeypatch):
     monkeypatch.setenv("HIP_LITE_SCENE", "calibrated")
     cfg = tp.classifier_config("paint-block", "full")
     assert cfg.aux_weight > 0 and cfg.steps == tp.SCENE_TARGET_STEPS

@@ -50,8 +50,9 @@ SCALES = {
     "ci": Scale(name="ci", train_tasks=16, eval_tasks=4, eval_seeds=(0,), sizes=NotebookSizes(
         tolerance_tasks=2, mc_samples=2_000, heldout_tasks=15, coverage_rows=20, sweep_tasks=8, elbo_rows=16,
         elbo_generated_rows=4, plan_tasks=6, sweep_cases=4,
-        trained_encoders=("resnet",), replay_tasks=8, domain_replay_tasks=2, splits=("unseen",), ablations=(),
-        one_seed=True, diagnosis_tasks=2, other_domains=True, runtime_tasks=1, ddim_steps=(5, 25), runtime_plan_tasks=1)),
+        trained_encoders=("resnet",), replay_tasks=4, domain_replay_tasks=1, splits=("unseen",), ablations=(),
+        one_seed=True, diagnosis_tasks=2, other_domains=True, runtime_tasks=1, ddim_steps=(5, 25),
+        runtime_plan_tasks=1)),
     "full": Scale(name="full", train_tasks=1000, eval_tasks=50, eval_seeds=(0, 1, 2), dataset_workers=2, sizes=NotebookSizes(
         tolerance_tasks=20, mc_samples=20_000, heldout_tasks=300, coverage_rows=40, sweep_tasks=125, elbo_rows=400,
         elbo_generated_rows=100, plan_tasks=50, sweep_cases=100,

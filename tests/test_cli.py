@@ -1,16 +1,39 @@
+import contextlib
+import io
 import json
 import re
 import subprocess
 import sys
+from types import SimpleNamespace
 
 import pytest
 
 from hip_lite import REPO_ROOT
+from hip_lite.cli import main
 
 
 def run_cli(*args):
+    """`python -m hip_lite ARGS` in this process (a new interpreter per call cost ~2-3 s of imports each):
+    its exit status and what it printed. `test_the_entry_point_runs_the_command_line` runs the real one."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            status = main(list(args))
+        except SystemExit as exc:   # argparse's own errors and --help
+            status = exc.code
+    return SimpleNamespace(returncode=status, stdout=out.getvalue(), stderr=err.getvalue())
+
+
+def run_cli_process(*args):
+    """`python -m hip_lite ARGS` in a new interpreter: the real entry point, and a process of its own for commands
+    that load the video model (it switches its process to flushing denormal floats: see test_layout)."""
     return subprocess.run([sys.executable, "-m", "hip_lite", *args], capture_output=True, text=True,
                           cwd=REPO_ROOT, timeout=300)
+
+
+def test_the_entry_point_runs_the_command_line():
+    out = run_cli_process("fly")
+    assert out.returncode == 2 and "invalid choice" in out.stderr and "Traceback" not in out.stderr
 
 
 def test_evaluate_oracle_json():
@@ -60,7 +83,7 @@ def test_demo_writes_a_gif(tmp_path, goal):
 @pytest.mark.slow
 def test_demo_runs_hip_by_default(tmp_path):
     gif = tmp_path / "demo.gif"
-    out = run_cli("demo", "--env", "kitchen-tasks", "--out", str(gif))
+    out = run_cli_process("demo", "--env", "kitchen-tasks", "--out", str(gif))
     assert out.returncode == 0, out.stderr
     assert gif.read_bytes()[:6] == b"GIF89a" and "planner: hip\n" in out.stdout
 
@@ -119,3 +142,19 @@ def test_the_readme_api_snippet_runs(tmp_path):
     out = subprocess.run([sys.executable, "-c", snippet], capture_output=True, text=True, cwd=tmp_path, timeout=600)
     assert out.returncode == 0, out.stderr
     assert re.match(r"[01]\.\d+ \['", out.stdout) and (tmp_path / "hip.gif").read_bytes()[:6] == b"GIF89a"
+
+
+def test_reproduce_keeps_only_the_widget_state_its_outputs_show():
+    """A notebook executed warm must not carry the progress bars of an earlier cold run in its metadata."""
+    import nbformat
+    from hip_lite.report.notebook_runner import WIDGET_STATE, WIDGET_VIEW, prune_widget_state
+
+    state = {"a1": {"state": {"layout": "IPY_MODEL_b2", "children": ["IPY_MODEL_c3"]}}, "b2": {"state": {}},
+             "c3": {"state": {"style": "IPY_MODEL_d4"}}, "d4": {"state": {}}, "e5": {"state": {"layout": "IPY_MODEL_f6"}},
+             "f6": {"state": {}}}
+    book = nbformat.v4.new_notebook(metadata={"widgets": {WIDGET_STATE: {"state": state, "version_major": 2}}})
+    book.cells = [nbformat.v4.new_code_cell(outputs=[nbformat.v4.new_output(
+        "display_data", data={WIDGET_VIEW: {"model_id": "a1", "version_major": 2}, "text/plain": "w"})])]
+    assert prune_widget_state(book) == 2
+    assert sorted(book.metadata.widgets[WIDGET_STATE]["state"]) == ["a1", "b2", "c3", "d4"]
+    assert prune_widget_state(nbformat.v4.new_notebook()) == 0

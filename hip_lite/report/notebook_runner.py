@@ -4,6 +4,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import time
 from pathlib import Path
 
@@ -135,8 +136,34 @@ def _execute_into(papermill, notebook: Path, target: Path, parameters: dict) -> 
         if partial.exists():   # finished, or failed in a cell (its notebook shows where)
             run = nbformat.read(partial, as_version=4)
             run.metadata.papermill.output_path = str(target)
+            prune_widget_state(run)
             nbformat.write(run, partial)
             os.replace(partial, target)
+
+
+WIDGET_STATE = "application/vnd.jupyter.widget-state+json"
+WIDGET_VIEW = "application/vnd.jupyter.widget-view+json"
+
+
+def prune_widget_state(notebook) -> int:
+    """Drop the stored widget models that no output shows, nor any shown widget refers to (progress bars of
+    training that ran in an earlier execution, which the kernel kept in its widget state); returns how many.
+    Without it a notebook re-executed warm still carries the bars of its first, cold run."""
+    state = notebook.metadata.get("widgets", {}).get(WIDGET_STATE, {}).get("state")
+    if not state:
+        return 0
+    shown = [output["data"][WIDGET_VIEW]["model_id"] for cell in notebook.cells for output in cell.get("outputs", [])
+             if WIDGET_VIEW in output.get("data", {})]
+    kept, todo = set(), [m for m in shown if m in state]
+    while todo:                                   # a widget's state names its layout, style and children
+        model = todo.pop()
+        if model not in kept:
+            kept.add(model)
+            todo += [m for m in re.findall(r"IPY_MODEL_([0-9a-f]+)", json.dumps(state[model])) if m in state]
+    dropped = [m for m in state if m not in kept]
+    for model in dropped:
+        del state[model]
+    return len(dropped)
 
 
 class _KernelLogManager(AsyncKernelManager):

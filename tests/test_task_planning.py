@@ -214,15 +214,18 @@ def test_the_calibrated_paint_block_f_phi_learns_the_scene_targets(monkeypatch):
     monkeypatch.setenv("HIP_LITE_SCENE", "calibrated")
     cfg = tp.classifier_config("paint-block", "full")
     assert cfg.aux_weight > 0 and cfg.steps == tp.SCENE_TARGET_STEPS
-    assert tp.classifier_config("object-arrange", "full").aux_weight == 0      # no targets there (yet)
+    arrange_cfg = tp.classifier_config("object-arrange", "full")     # per candidate: the decoder reads them
+    assert arrange_cfg.aux_weight > 0 and arrange_cfg.readout == "decoder" and arrange_cfg.steps >= tp.SCENE_TARGET_STEPS
     model = tp.make_classifier(cfg, 4, 4)
     assert model.scene.out_features == scene_targets.count("paint-block")
     # a start from a release trained without the scene head keeps the head's initial weights
     plain = {k: v for k, v in model.state_dict().items() if not k.startswith("scene.")}
     state, _ = tp._with_initial(model, lambda: (plain, None))()
     assert set(state) == set(model.state_dict()) and torch.equal(state["scene.weight"], model.scene.weight)
-    with pytest.raises(ValueError, match="mlp"):
+    with pytest.raises(ValueError, match="per row"):
         tp.make_classifier(replace(cfg, readout="decoder"), 4, 4)
+    with pytest.raises(ValueError, match="per candidate"):
+        tp.make_classifier(replace(arrange_cfg, readout="mlp"), 4, 4)
 
 
 def test_the_calibrated_paint_block_release_has_its_scene_head(monkeypatch):
@@ -232,19 +235,27 @@ def test_the_calibrated_paint_block_release_has_its_scene_head(monkeypatch):
     assert model.cfg.aux_weight > 0 and model.scene.out_features == scene_targets.count("paint-block")
 
 
+def _plan_rows(domain, tasks) -> OracleDataset:
+    """D_classify's rows of `tasks` without frames: each task's plan, every candidate a text-only planner names."""
+    goals, subgoals, index = [], [], []
+    for i, task in enumerate(tasks):
+        plan = domain.plan_of(task)
+        goals += [domain.goal_text(task)] * len(plan)
+        subgoals += plan
+        index += [i] * len(plan)
+    n = len(subgoals)
+    candidates = [list(dict.fromkeys(domain.candidate_subgoals(g))) for g in goals]
+    return OracleDataset(DatasetConfig(domain.name, len(tasks)), np.zeros((n, 1, 2, 2, 3), np.uint8),
+                         np.zeros((n, 1, 7), np.float32), subgoals, goals, np.array(index), candidates,
+                         np.zeros(n), 0.0)
+
+
 def test_scene_targets_are_what_the_simulator_shows(paint_block):
     """Row by row, the targets read off the subgoals agree with the blocks and bowls of the replayed scene."""
     tasks = paint_block.sample_tasks("seen", 8, 3)
     assert any(any(t.needs_paint) for t in tasks) and not all(all(t.needs_paint) for t in tasks)
-    goals, subgoals, index = [], [], []
-    for i, task in enumerate(tasks):
-        plan = paint_block.plan_of(task)
-        goals += [paint_block.goal_text(task)] * len(plan)
-        subgoals += plan
-        index += [i] * len(plan)
-    n = len(subgoals)
-    rows = OracleDataset(DatasetConfig("paint-block", len(tasks)), np.zeros((n, 1, 2, 2, 3), np.uint8),
-                         np.zeros((n, 1, 7), np.float32), subgoals, goals, np.array(index), [[]] * n, np.zeros(n), 0.0)
+    rows = _plan_rows(paint_block, tasks)
+    subgoals, index = rows.subgoals, rows.task_index
     targets, known = scene_targets.scene_targets(rows)
     colors = list(COLORS)
     with paint_block.make_env() as env:
@@ -259,6 +270,26 @@ def test_scene_targets_are_what_the_simulator_shows(paint_block):
             env.execute(actions_from_states(oracle_states(env, subgoal, FRAMES_PER_SUBGOAL)), render=False)
     with pytest.raises(ValueError, match="paint-block"):
         scene_targets.count("kitchen-tasks")
+
+
+def test_object_arrange_scene_targets_are_what_the_simulator_shows(arrange):
+    """Row by row and candidate by candidate, "in the brown box" and "dirty" read off the subgoals agree with the
+    replayed scene."""
+    tasks = arrange.sample_tasks("seen", 6, 3)
+    assert any(t.preplaced for t in tasks)
+    rows = _plan_rows(arrange, tasks)
+    targets, known = scene_targets.scene_targets(rows)
+    assert targets.shape == (len(rows), len(rows.candidates[0]), scene_targets.count("object-arrange"))
+    assert bool(known.all()) and targets[..., 0].any() and targets[..., 1].any()
+    with arrange.make_env() as env:
+        for i, subgoal in enumerate(rows.subgoals):
+            if i == 0 or rows.task_index[i] != rows.task_index[i - 1]:
+                env.reset(tasks[rows.task_index[i]])
+            for j, candidate in enumerate(rows.candidates[i]):
+                name = arrange.parse_subgoal(candidate)[0]
+                assert [bool(t) for t in targets[i, j]] == [env.resting_in(name, "brown"), name in env.dirty], \
+                    (subgoal, candidate)
+            env.execute(actions_from_states(oracle_states(env, subgoal, FRAMES_PER_SUBGOAL)), render=False)
 
 
 def test_decoder_keeps_its_pretrained_frame_encoder_frozen():

@@ -52,8 +52,8 @@ class ClassifierConfig:
     goal_context: bool = True  # read each candidate after the goal, and the goal's features (`TextFeatures`);
                                # False: the candidate alone and no goal, f_phi(x, w_j)
     extra_tasks: int = 0      # more seen tasks (seed `envs.EXTRA_SEED`) beside `train_tasks`
-    aux_weight: float = 0.0   # > 0: the image features also predict what the scene shows (`scene_targets`), this
-                              # weight on that loss beside the choice's (mlp readout only)
+    aux_weight: float = 0.0   # > 0: f_phi also predicts what the scene shows (`scene_targets`), this weight on
+                              # that loss beside the choice's
 
 
 # Fields added after the first f_phi releases: left out of the identity at these values, so that
@@ -71,7 +71,7 @@ def classifier_config(env: str, scale: str, train_tasks: int | None = None) -> C
     if calibrated(env):   # 4x the rows: the refit head's extra seen tasks (their dataset is generated once for both)
         full = replace(full, extra_tasks=extra_seen_tasks(env))
     if calibrated(env) and env in scene_targets.TARGETS:   # and what the scene shows, learned beside the choice
-        full = replace(full, aux_weight=1.0, steps=SCENE_TARGET_STEPS)
+        full = replace(full, aux_weight=1.0, steps=max(full.steps, SCENE_TARGET_STEPS))
     cfg = full if get_scale(scale).name == "full" else replace(full, train_tasks=get_scale(scale).train_tasks,
                                                                  steps=100, batch_size=32, extra_tasks=0)
     return cfg if train_tasks is None else replace(cfg, train_tasks=train_tasks)
@@ -103,6 +103,11 @@ class SubgoalClassifier(nn.Module):
                 mask: torch.Tensor | None = None) -> torch.Tensor:
         """images (B,H,W,3) uint8, goal (B,dg), candidates (B,M,dc), mask (B,M) bool -> logits (B,M)."""
         return self.score(self.image(images), goal, candidates, mask)
+
+    def with_scene(self, images, goal, candidates) -> tuple[torch.Tensor, torch.Tensor]:
+        """(the logits, the scene targets' logits (B, count)): both from one pass over the images."""
+        features = self.image(images)
+        return self.score(features, goal, candidates), self.scene(features)
 
     def score(self, features: torch.Tensor, goal: torch.Tensor, candidates: torch.Tensor,
               mask: torch.Tensor | None = None) -> torch.Tensor:
@@ -139,6 +144,9 @@ class CandidateDecoder(nn.Module):
         self.layers = nn.ModuleList(nn.TransformerDecoderLayer(dim, heads, 2 * dim, dropout=0.0, batch_first=True,
                                                                norm_first=True) for _ in range(layers))
         self.score = nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, 1))
+        # what the scene shows of each candidate's object, from its query (training only: `scene_targets`)
+        self.scene = nn.Sequential(nn.LayerNorm(dim), nn.Linear(dim, scene_targets.count(cfg.env))) \
+            if cfg.aux_weight else None
 
     def image_tokens(self, images: torch.Tensor) -> torch.Tensor:
         with torch.no_grad():
@@ -151,28 +159,39 @@ class CandidateDecoder(nn.Module):
     def forward(self, images: torch.Tensor, goal: torch.Tensor, candidates: torch.Tensor,
                 mask: torch.Tensor | None = None) -> torch.Tensor:
         """Same interface as `SubgoalClassifier.forward`."""
+        logits = self.score(self.queries(images, goal, candidates, mask)).squeeze(-1)
+        return logits if mask is None else logits.masked_fill(~mask, float("-inf"))
+
+    def queries(self, images, goal, candidates, mask=None) -> torch.Tensor:
+        """(B, M, dim): each candidate's query after reading the image and its rivals."""
         memory = self.image_tokens(images)
         q = self.query(torch.cat([goal[:, None].expand(-1, candidates.shape[1], -1), candidates], dim=-1))
         for layer in self.layers:
             q = layer(q, memory, tgt_key_padding_mask=None if mask is None else ~mask)
-        logits = self.score(q).squeeze(-1)
-        return logits if mask is None else logits.masked_fill(~mask, float("-inf"))
+        return q
+
+    def with_scene(self, images, goal, candidates) -> tuple[torch.Tensor, torch.Tensor]:
+        """(the logits, the scene targets' logits (B, M, count)): both from one pass."""
+        q = self.queries(images, goal, candidates)
+        return self.score(q).squeeze(-1), self.scene(q)
 
 
 READOUTS = ("mlp", "decoder")
+TARGETS_READ_BY = {"mlp": "row", "decoder": "candidate"}   # which scene targets each readout can learn
 
 
 def make_classifier(cfg: ClassifierConfig, goal_dim: int, candidate_dim: int) -> nn.Module:
     """The f_phi named by cfg.readout (the decoder reads the released video autoencoder of cfg.env);
     raises ValueError listing the valid readouts."""
+    if cfg.readout not in READOUTS:
+        raise ValueError(f"unknown readout {cfg.readout!r}; valid readouts: {', '.join(READOUTS)}")
+    if cfg.aux_weight and scene_targets.targets_of(cfg.env).per != TARGETS_READ_BY[cfg.readout]:
+        raise ValueError(f"{cfg.env}'s scene targets are per {scene_targets.targets_of(cfg.env).per}: the "
+                         f"{cfg.readout} readout predicts targets per {TARGETS_READ_BY[cfg.readout]}")
     if cfg.readout == "mlp":
         return SubgoalClassifier(cfg, goal_dim, candidate_dim)
-    if cfg.aux_weight:
-        raise ValueError("the auxiliary scene targets (aux_weight) are read from the mlp readout's image features")
-    if cfg.readout == "decoder":
-        autoencoder = video_autoencoder.load_released(cfg.env)
-        return CandidateDecoder(cfg, goal_dim, candidate_dim, autoencoder.frame_encoder, 2 * autoencoder.cfg.width)
-    raise ValueError(f"unknown readout {cfg.readout!r}; valid readouts: {', '.join(READOUTS)}")
+    autoencoder = video_autoencoder.load_released(cfg.env)   # the decoder
+    return CandidateDecoder(cfg, goal_dim, candidate_dim, autoencoder.frame_encoder, 2 * autoencoder.cfg.width)
 
 
 def mirrored(images: torch.Tensor, rng: np.random.Generator) -> torch.Tensor:
@@ -258,10 +277,9 @@ def train_classifier(cfg: ClassifierConfig, lm: LanguageModel, minutes: float | 
             x = mirrored(images[idx], rng) if cfg.mirror else images[idx]
             if not cfg.aux_weight:
                 return F.cross_entropy(net(x, goal[idx], cand[idx]), labels[idx])
-            features = net.image(x)
-            shown = F.binary_cross_entropy_with_logits(net.scene(features), scene[idx], reduction="none") * known[idx]
-            return (F.cross_entropy(net.score(features, goal[idx], cand[idx]), labels[idx])
-                    + cfg.aux_weight * shown.sum() / known[idx].sum())
+            logits, scene_logits = net.with_scene(x, goal[idx], cand[idx])
+            shown = F.binary_cross_entropy_with_logits(scene_logits, scene[idx], reduction="none") * known[idx]
+            return F.cross_entropy(logits, labels[idx]) + cfg.aux_weight * shown.sum() / known[idx].sum()
         return loss_fn
 
     identity = _identity(cfg, model, lm)

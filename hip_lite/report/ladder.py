@@ -50,7 +50,8 @@ RUNGS = (
     Rung("point maps", "calibrated", "the planner reads the head's maps as the sub-cell map of the point each names"),
     Rung("wider head", "calibrated", "the pick / place head's keys see 65 pixels, the whole brown box (was 17)"),
     Rung("more f_phi data", "calibrated", "f_phi trained on the rows of 4,000 seen tasks (was 1,000)"),
-    Rung("scene targets", "calibrated", "f_phi's image features also learn which colours are there as blocks and bowls"),
+    Rung("scene targets", "calibrated", "f_phi also learns what the scene shows: which colours stand as blocks and bowls "
+                                        "(paint-block), which objects are in the brown box and which are dirty (object-arrange)"),
 )
 
 

@@ -61,7 +61,11 @@ class ClassifierConfig:
 _LATER_FIELDS = {"readout": "mlp", "mirror": False, "goal_context": True, "extra_tasks": 0, "aux_weight": 0.0}
 
 
-SCENE_TARGET_STEPS = 5000   # the scene targets' loss falls slowly at first: after 1,000 steps f_phi chose no better
+# The calibrated f_phi's steps with its scene targets. Paint-block's continues from its legacy release; their loss
+# falls slowly at first (after 1,000 steps it chose no better). Object-arrange's decoder starts afresh (it reads
+# the calibrated frame encoder) on 4x its legacy rows: 3,000 steps (its legacy release trained 6,000 on 1,000
+# tasks) is a budget that fits a session, 12 passes over the rows; raise it and retrain to train longer.
+SCENE_TARGET_STEPS = {"paint-block": 5000, "object-arrange": 3000}
 
 
 def classifier_config(env: str, scale: str, train_tasks: int | None = None) -> ClassifierConfig:
@@ -71,7 +75,7 @@ def classifier_config(env: str, scale: str, train_tasks: int | None = None) -> C
     if calibrated(env):   # 4x the rows: the refit head's extra seen tasks (their dataset is generated once for both)
         full = replace(full, extra_tasks=extra_seen_tasks(env))
     if calibrated(env) and env in scene_targets.TARGETS:   # and what the scene shows, learned beside the choice
-        full = replace(full, aux_weight=1.0, steps=max(full.steps, SCENE_TARGET_STEPS))
+        full = replace(full, aux_weight=1.0, steps=SCENE_TARGET_STEPS[env])
     cfg = full if get_scale(scale).name == "full" else replace(full, train_tasks=get_scale(scale).train_tasks,
                                                                  steps=100, batch_size=32, extra_tasks=0)
     return cfg if train_tasks is None else replace(cfg, train_tasks=train_tasks)

@@ -228,11 +228,13 @@ def test_the_calibrated_paint_block_f_phi_learns_the_scene_targets(monkeypatch):
         tp.make_classifier(replace(arrange_cfg, readout="mlp"), 4, 4)
 
 
-def test_the_calibrated_paint_block_release_has_its_scene_head(monkeypatch):
+@pytest.mark.parametrize("env", ["paint-block", "object-arrange"])
+def test_the_calibrated_release_has_its_scene_head(monkeypatch, env):
     """The released calibrated f_phi matches its config (the scene head included), so the planner loads it."""
     monkeypatch.setenv("HIP_LITE_SCENE", "calibrated")
-    model = tp.load_released("paint-block", language.load_released())
-    assert model.cfg.aux_weight > 0 and model.scene.out_features == scene_targets.count("paint-block")
+    model = tp.load_released(env, language.load_released())
+    head = model.scene if env == "paint-block" else model.scene[-1]
+    assert model.cfg.aux_weight > 0 and head.out_features == scene_targets.count(env)
 
 
 def _plan_rows(domain, tasks) -> OracleDataset:

@@ -20,8 +20,8 @@ from typing import Callable, NamedTuple
 import numpy as np
 import torch
 
+from hip_lite.envs import get_domain
 from hip_lite.envs.datasets import OracleDataset
-from hip_lite.envs.object_arrange import ObjectArrange
 from hip_lite.envs.paint_block import COLORS
 
 PAINT_PREFIX = "place white block in "
@@ -51,12 +51,14 @@ def object_arrange_targets(data: OracleDataset) -> tuple[torch.Tensor, torch.Ten
     """(N, M, 2) targets and their mask, per row and candidate "place X in <box>": is X resting in the brown box
     already (a target the task preplaced there, or one whose brown subgoal came earlier), and is X still dirty
     (its blue subgoal comes at or after this row). Known where X is one of the goal's objects."""
-    domain = ObjectArrange()
+    domain = get_domain("object-arrange")
     M = max(len(c) for c in data.candidates)
     targets, mask = np.zeros((len(data), M, 2), np.float32), np.zeros((len(data), M, 2), np.float32)
     for rows in _rows_of_tasks(data):
-        done = {box: {domain.parse_subgoal(data.subgoals[i])[0]: i for i in rows
-                      if domain.parse_subgoal(data.subgoals[i])[1] == box} for box in ("brown", "blue")}
+        done = {"brown": {}, "blue": {}}   # box -> {object: the row of its subgoal}
+        for i in rows:
+            name, box = domain.parse_subgoal(data.subgoals[i])
+            done[box][name] = i
         goal_objects = set(domain.parse_goal(data.goals[rows[0]]))
         for i in rows:
             for j, candidate in enumerate(data.candidates[i]):

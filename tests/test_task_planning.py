@@ -145,11 +145,12 @@ def test_text_features_without_the_goal_read_the_candidate_alone(small_lm):
     assert not tp.TextFeatures.of(model, small_lm).goal_context     # what a planner reads it with
 
 
-@pytest.mark.parametrize("kind,readout", [("resnet", "mlp"), ("vit", "mlp"), ("resnet", "decoder")])
-def test_classifier_shapes_masking_and_order_equivariance(kind, readout):
+@pytest.mark.parametrize("kind,readout,pixel_tokens", [("resnet", "mlp", False), ("vit", "mlp", False),
+                                                       ("resnet", "decoder", False), ("resnet", "decoder", True)])
+def test_classifier_shapes_masking_and_order_equivariance(kind, readout, pixel_tokens):
     torch.manual_seed(0)
     encoder = replace(tp.ClassifierConfig().encoder, width=8, kind=kind)
-    cfg = replace(tp.classifier_config("paint-block", "ci"), encoder=encoder, readout=readout)
+    cfg = replace(tp.classifier_config("paint-block", "ci"), encoder=encoder, readout=readout, pixel_tokens=pixel_tokens)
     model = tp.make_classifier(cfg, goal_dim=16, candidate_dim=24).eval()
     images = torch.randint(0, 255, (3, 48, 64, 3), dtype=torch.uint8)
     goal, cands = torch.randn(3, 16), torch.randn(3, 6, 24)
@@ -197,7 +198,7 @@ def test_later_config_fields_leave_older_identities_alone(small_lm):
     cfg = tp.classifier_config("paint-block", "full")
     plain = tp._identity(cfg, tp.make_classifier(cfg, 4, 4), small_lm)
     assert "readout" not in plain and "mirror" not in plain      # the released paint-block f_phi still loads
-    assert "extra_tasks" not in plain and "aux_weight" not in plain
+    assert "extra_tasks" not in plain and "aux_weight" not in plain and "pixel_tokens" not in plain
     cfg = tp.classifier_config("object-arrange", "full")
     oa = tp._identity(cfg, tp.make_classifier(cfg, 4, 4), small_lm)
     assert oa["readout"] == "decoder" and oa["mirror"] is True and "frame_encoder" in oa
@@ -294,8 +295,36 @@ def test_object_arrange_scene_targets_are_what_the_simulator_shows(arrange):
             env.execute(actions_from_states(oracle_states(env, subgoal, FRAMES_PER_SUBGOAL)), render=False)
 
 
-def test_decoder_keeps_its_pretrained_frame_encoder_frozen():
-    model = tp.make_classifier(replace(tp.classifier_config("paint-block", "ci"), readout="decoder"), 16, 24)
+def test_scene_readings_score_the_scene_head_against_the_targets(arrange):
+    """A head that says the truth reads every target; one that always says no finds none of those that hold."""
+    rows = _plan_rows(arrange, arrange.sample_tasks("seen", 6, 3))
+    truth, _ = scene_targets.scene_targets(rows)
+
+    class Head(torch.nn.Module):
+        def __init__(self, says):
+            super().__init__()
+            self.says, self.seen = says, 0
+
+        def with_scene(self, images, goal, candidates):
+            scene = self.says[self.seen:self.seen + len(images)]
+            self.seen += len(images)
+            return torch.zeros(candidates.shape[:2]), scene
+
+    text = lambda goals: torch.zeros(len(goals), 1)
+    text.candidates = lambda goals, candidates: torch.zeros(len(goals), len(candidates[0]), 1)
+    right = tp.scene_readings(Head(2 * truth - 1), text, rows)
+    never = tp.scene_readings(Head(-torch.ones_like(truth)), text, rows)
+    assert set(right) == {"in the brown box", "still dirty"}
+    for name, reading in right.items():
+        assert reading["accuracy"] == reading["recall"] == 1.0 and 0 < reading["base_rate"] < 1
+        assert never[name]["recall"] == 0.0
+        assert never[name]["accuracy"] == pytest.approx(1 - reading["base_rate"])
+
+
+@pytest.mark.parametrize("pixel_tokens", [False, True])
+def test_decoder_keeps_its_pretrained_frame_encoder_frozen(pixel_tokens):
+    cfg = replace(tp.classifier_config("paint-block", "ci"), readout="decoder", pixel_tokens=pixel_tokens)
+    model = tp.make_classifier(cfg, 16, 24)
     before = {k: v.clone() for k, v in model.frames.state_dict().items()}
     opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-2)
     images = torch.randint(0, 255, (4, 48, 64, 3), dtype=torch.uint8)
@@ -303,6 +332,9 @@ def test_decoder_keeps_its_pretrained_frame_encoder_frozen():
     opt.step()
     assert all(torch.equal(before[k], v) for k, v in model.frames.state_dict().items())
     assert model.query.weight.grad is not None
+    # the pixel branch, where there is one, trains with the decoder
+    assert (model.pixels is not None) == pixel_tokens
+    assert not pixel_tokens or all(p.grad is not None for p in model.pixels.parameters())
 
 
 def test_mirrored_images_are_flips_of_the_originals():

@@ -79,12 +79,13 @@ def _rows_of_tasks(data: OracleDataset) -> list[list[int]]:
 
 class Targets(NamedTuple):
     read: Callable[[OracleDataset], tuple[torch.Tensor, torch.Tensor]]
-    count: int      # per row (`per="row"`) or per candidate
-    per: str        # "row": facts of the scene; "candidate": facts of each candidate's object
+    names: tuple[str, ...]   # what each target says, per row (`per="row"`) or per candidate
+    per: str                 # "row": facts of the scene; "candidate": facts of each candidate's object
 
 
-TARGETS = {"paint-block": Targets(paint_block_targets, 2 * len(COLORS), "row"),
-           "object-arrange": Targets(object_arrange_targets, 2, "candidate")}
+TARGETS = {"paint-block": Targets(paint_block_targets, tuple(f"{c} block on the table" for c in COLORS)
+                                  + tuple(f"{c} bowl" for c in COLORS), "row"),
+           "object-arrange": Targets(object_arrange_targets, ("in the brown box", "still dirty"), "candidate")}
 
 
 def targets_of(env: str) -> Targets:
@@ -96,7 +97,7 @@ def targets_of(env: str) -> Targets:
 
 def count(env: str) -> int:
     """How many targets a row (or a candidate) of `env` has."""
-    return targets_of(env).count
+    return len(targets_of(env).names)
 
 
 def scene_targets(data: OracleDataset) -> tuple[torch.Tensor, torch.Tensor]:

@@ -30,7 +30,7 @@ from hip_lite.envs.datasets import OracleDataset, load_dataset, valid_next_steps
 from hip_lite.task import scene_targets
 from hip_lite.task.language import LanguageModel
 from hip_lite.task.proposer import LMProposer
-from hip_lite.visual import video_autoencoder
+from hip_lite.visual import grounding, video_autoencoder
 
 CODE_VERSION = "subgoal-classifier-3"  # 2: goal <sep> summary state; 3: per-word candidate states in context
 
@@ -54,11 +54,14 @@ class ClassifierConfig:
     extra_tasks: int = 0      # more seen tasks (seed `envs.EXTRA_SEED`) beside `train_tasks`
     aux_weight: float = 0.0   # > 0: f_phi also predicts what the scene shows (`scene_targets`), this weight on
                               # that loss beside the choice's
+    pixel_tokens: bool = False  # decoder only: its image tokens also read the pixels through convolutions
+                                # trained with it (`CandidateDecoder`), beside the frozen frame encoder's
 
 
 # Fields added after the first f_phi releases: left out of the identity at these values, so that
 # those releases (paint-block, kitchen-tasks) still load.
-_LATER_FIELDS = {"readout": "mlp", "mirror": False, "goal_context": True, "extra_tasks": 0, "aux_weight": 0.0}
+_LATER_FIELDS = {"readout": "mlp", "mirror": False, "goal_context": True, "extra_tasks": 0, "aux_weight": 0.0,
+                 "pixel_tokens": False}
 
 
 # The calibrated f_phi's steps with its scene targets. Paint-block's continues from its legacy release; their loss
@@ -136,6 +139,12 @@ class CandidateDecoder(nn.Module):
     ImageNet ResNet-18; ours from the frame encoder of this domain's video autoencoder, trained on
     the train tasks' videos). Trained from scratch, the same decoder had not left the image-blind
     rule's loss after 1,900 steps; on the pretrained tokens its loss fell from the first few hundred.
+
+    With `pixel_tokens`, each token also gets the output of convolutions over the pixels that train with the
+    decoder (the refit pick / place head's keys, which see 65 pixels: `grounding.pixel_keys`). The frozen
+    tokens were trained to redraw frames, not to tell which of a few-pixel objects is which: the calibrated
+    object-arrange f_phi on them reads "in the brown box" right for 76 % of the candidates of 50 unseen tasks
+    (46 % hold) and finds 7 % of the still-dirty ones (`scene_readings`).
     """
 
     def __init__(self, cfg: ClassifierConfig, goal_dim: int, candidate_dim: int, frame_encoder: nn.Module,
@@ -144,6 +153,7 @@ class CandidateDecoder(nn.Module):
         self.cfg = cfg
         self.frames = frame_encoder.requires_grad_(False)       # (3, 48, 64) -> (channels, 12, 16)
         self.tokens = nn.Conv2d(channels + 2, dim, 1)            # + 2 coordinate channels: where each token is
+        self.pixels = grounding.pixel_keys(5, 64, dim, context=2) if cfg.pixel_tokens else None   # RGB + (y, x)
         self.query = nn.Linear(goal_dim + candidate_dim, dim)
         self.layers = nn.ModuleList(nn.TransformerDecoderLayer(dim, heads, 2 * dim, dropout=0.0, batch_first=True,
                                                                norm_first=True) for _ in range(layers))
@@ -153,12 +163,14 @@ class CandidateDecoder(nn.Module):
             if cfg.aux_weight else None
 
     def image_tokens(self, images: torch.Tensor) -> torch.Tensor:
+        x = to_float_images(images)
         with torch.no_grad():
-            h = self.frames(to_float_images(images))
+            h = self.frames(x)
         B, _, H, W = h.shape
-        yy, xx = torch.meshgrid(torch.linspace(-1, 1, H), torch.linspace(-1, 1, W), indexing="ij")
-        h = torch.cat([h, yy.expand(B, 1, H, W), xx.expand(B, 1, H, W)], 1)
-        return self.tokens(h).flatten(2).transpose(1, 2)        # (B, H*W, dim)
+        tokens = self.tokens(torch.cat([h, grounding.pixel_coords(B, (H, W))], 1))
+        if self.pixels is not None:      # (B, dim, 12, 16) as well
+            tokens = tokens + self.pixels(torch.cat([x, grounding.pixel_coords(B, x.shape[-2:])], 1))
+        return tokens.flatten(2).transpose(1, 2)        # (B, H*W, dim)
 
     def forward(self, images: torch.Tensor, goal: torch.Tensor, candidates: torch.Tensor,
                 mask: torch.Tensor | None = None) -> torch.Tensor:
@@ -322,6 +334,24 @@ def predict(model: nn.Module, text: TextFeatures, data: OracleDataset) -> np.nda
 def accuracy(model: nn.Module, text: TextFeatures, data: OracleDataset) -> float:
     """Subgoal-prediction accuracy on a dataset's (x_{i,1}, g, candidates, label) rows."""
     return float(np.mean(predict(model, text, data) == data.labels))
+
+
+@torch.no_grad()
+def scene_readings(model: nn.Module, text: TextFeatures, data: OracleDataset) -> dict:
+    """How well f_phi's scene head (trained beside the choice: `ClassifierConfig.aux_weight`) reads each scene
+    target on a dataset's rows: per target, its accuracy, how often it holds (the base rate) and the share of
+    those it finds (recall), over the rows (or candidates) where it is known."""
+    model.eval()
+    images, goal, cand, _ = classify_tensors(data, text)
+    scene = torch.cat([model.with_scene(images[i:i + 256], goal[i:i + 256], cand[i:i + 256])[1]
+                       for i in range(0, len(images), 256)])
+    targets, known = scene_targets.scene_targets(data)
+    out = {}
+    for k, name in enumerate(scene_targets.targets_of(data.config.env).names):
+        held, said = targets[..., k][known[..., k] > 0] > 0, scene[..., k][known[..., k] > 0] > 0
+        out[name] = {"accuracy": float((held == said).float().mean()), "base_rate": float(held.float().mean()),
+                     "recall": float(said[held].float().mean()) if held.any() else None, "known": int(held.numel())}
+    return out
 
 
 def goal_pattern(goal: str, subgoal: str) -> tuple:

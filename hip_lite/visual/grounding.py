@@ -173,6 +173,26 @@ class GroundingHead(nn.Module):
         return has_text * torch.cat([_peak_one(a), along_x, along_y], dim=2)
 
 
+def pixel_keys(inputs: int, width: int, out: int, context: int = 0) -> nn.Module:
+    """Convolutional keys from pixels (RGB + (y, x) at 48 x 64) to z^T's 12 x 16 cells, `out` channels each.
+
+    `context` dilated convolutions (dilation 2, 4, ...) at 12 x 16 widen what each cell's key sees: the plain
+    keys see 17 x 17 pixels, about half the calibrated brown box's length, and miss its middle by 2.4 px
+    (median); with dilations 2 and 4 a key sees 65 pixels."""
+    wide = [layer for d in (2 ** (i + 1) for i in range(context))
+            for layer in (nn.Conv2d(width, width, 3, padding=d, dilation=d), nn.SiLU())]
+    return nn.Sequential(nn.Conv2d(inputs, 32, 3, padding=1), nn.SiLU(),            # RGB + (y, x)
+                         nn.Conv2d(32, width, 3, stride=2, padding=1), nn.SiLU(),       # 24 x 32
+                         nn.Conv2d(width, width, 3, stride=2, padding=1), nn.SiLU(),    # 12 x 16
+                         nn.Conv2d(width, width, 3, padding=1), nn.SiLU(), *wide, nn.Conv2d(width, out, 1))
+
+
+def pixel_coords(batch: int = 1, size: tuple[int, int] = (48, 64)) -> torch.Tensor:
+    """(batch, 2, H, W): each pixel's (y, x) in [-1, 1], the two channels `pixel_keys` reads beside RGB."""
+    ys, xs = torch.meshgrid(torch.linspace(-1, 1, size[0]), torch.linspace(-1, 1, size[1]), indexing="ij")
+    return torch.stack([ys, xs])[None].expand(batch, -1, -1, -1)
+
+
 class PixelGroundingHead(GroundingHead):
     """The pick and place heads again, reading the first frame's pixels (48 x 64) instead of its z^T
     latent; two stride-2 convolutions bring the keys to z^T's 12 x 16 cells. Fitted alone after the video
@@ -184,20 +204,11 @@ class PixelGroundingHead(GroundingHead):
         super().__init__(3, text_dim, len(TARGETS), dim, width)     # RGB in place of latent channels
         if context:   # the same keys with dilated layers before their last projection
             self.keys = self._keys(self.keys[0].in_channels, width, len(TARGETS) * dim, context)
-        ys, xs = torch.meshgrid(torch.linspace(-1, 1, 48), torch.linspace(-1, 1, 64), indexing="ij")
-        self.register_buffer("pixel_coords", torch.stack([ys, xs])[None])
+        self.register_buffer("pixel_coords", pixel_coords().clone())
 
     @staticmethod
     def _keys(inputs: int, width: int, out: int, context: int = 0) -> nn.Module:
-        """`context` dilated convolutions (dilation 2, 4, ...) at 12 x 16 widen what each cell's key sees: the
-        plain keys see 17 x 17 pixels, about half the calibrated brown box's length, and miss its middle by 2.4 px
-        (median); with dilations 2 and 4 a key sees 65 pixels."""
-        wide = [layer for d in (2 ** (i + 1) for i in range(context))
-                for layer in (nn.Conv2d(width, width, 3, padding=d, dilation=d), nn.SiLU())]
-        return nn.Sequential(nn.Conv2d(inputs, 32, 3, padding=1), nn.SiLU(),            # RGB + (y, x)
-                             nn.Conv2d(32, width, 3, stride=2, padding=1), nn.SiLU(),       # 24 x 32
-                             nn.Conv2d(width, width, 3, stride=2, padding=1), nn.SiLU(),    # 12 x 16
-                             nn.Conv2d(width, width, 3, padding=1), nn.SiLU(), *wide, nn.Conv2d(width, out, 1))
+        return pixel_keys(inputs, width, out, context)
 
     def logits(self, frames: torch.Tensor, text: torch.Tensor, text_mask: torch.Tensor) -> torch.Tensor:
         """(B, 2, 192) cell scores; `frames` are first frames as `frame_pixels` gives them (B, 3, 48, 64)."""

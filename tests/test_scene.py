@@ -117,3 +117,9 @@ def test_the_ladder_keeps_its_rungs_in_ladder_order_and_sums_what_they_cost(tmp_
     assert summary["plan_success"] == 62 and abs(summary["hip"] - 3.0) < 1e-9 and summary["training_minutes"] == 12.5
     assert ladder.committed_rungs("object-arrange") == []
     assert len(ladder.ladder_figure({"paint-block": rungs}).axes) == 1
+    lines = ladder.ladder_lines("paint-block", rungs)
+    assert len(lines) == 1 + len(ladder.RUNGS) and "62%" in lines[2] and "not measured yet" in lines[3]
+    # a rung skipped before a measured one was trained into that one's models: not "not measured yet"
+    ladder.record("paint-block", row("wider head", 0.84, 0.22))
+    lines = ladder.ladder_lines("paint-block", ladder.committed_rungs("paint-block"))
+    assert "in the models of rung 'wider head'" in lines[3] and "not measured yet" in lines[-1]

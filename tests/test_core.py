@@ -231,3 +231,15 @@ def test_the_plan_scrubber_counts_cases_and_frames_from_1_as_its_titles_do():
     videos = np.zeros((3, 16, 48, 64, 3), np.uint8)
     case, t = plan_scrubber(videos, videos, ["a", "b", "c"]).children[:2]
     assert (case.min, case.max, t.min, t.max) == (1, 3, 1, 16)
+
+
+def test_the_task_browser_counts_tasks_from_1_and_shows_the_last(paint_block, monkeypatch):
+    import matplotlib.pyplot as plt
+    from hip_lite.report.visualize import task_browser
+    titles = []
+    monkeypatch.setattr(plt, "show", lambda: titles.append(plt.gca().get_title()))
+    split, task = task_browser(paint_block, n=3).children[:2]
+    assert split.value == "unseen" and (task.min, task.max, task.value) == (1, 3, 1)
+    task.value = 3
+    assert titles[-1].startswith("unseen task 3 of 3: ")
+    assert titles[-1].endswith(paint_block.goal_text(paint_block.sample_tasks("unseen", 3, 0)[2]))

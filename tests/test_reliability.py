@@ -249,6 +249,29 @@ def test_ctrl_c_during_reproduce_keeps_the_previous_notebook(tmp_path):
     assert previous.read_text() == "{}" and not list(out.glob("*.partial.ipynb"))
 
 
+def test_reproduce_into_a_relative_folder_runs_where_the_kernel_runs(tmp_path, monkeypatch):
+    """`--out notebooks` is relative to where the command started, not to notebooks/ where the kernel runs
+    (and opens its log beside the executed copy)."""
+    from hip_lite.report import notebook_runner
+    targets = []
+    monkeypatch.setattr(notebook_runner, "_execute_into", lambda papermill, notebook, target, parameters:
+                        targets.append(target) or target.write_text("{}"))
+    monkeypatch.chdir(tmp_path)
+    notebook_runner.reproduce("ci", only=["01"], out="executed", force=True)
+    assert targets == [tmp_path / "executed" / "01_factorization.ipynb"]
+
+
+def test_reproduce_injects_only_parameters_that_differ_from_the_notebooks_defaults():
+    """At ci (every notebook's default) the executed copy has no injected-parameters cell: it is the notebook
+    as written, so the committed copies are."""
+    from hip_lite.report.notebook_runner import NOTEBOOK_DIR, changed_parameters
+    notebook = NOTEBOOK_DIR / "05_hip.ipynb"
+    assert changed_parameters(notebook, {"scale": "ci"}) == {}
+    assert changed_parameters(notebook, {"scale": "full", "env_name": "paint-block"}) == {"scale": "full"}
+    assert changed_parameters(notebook, {"scale": "full", "env_name": "kitchen-tasks"}) == \
+        {"scale": "full", "env_name": "kitchen-tasks"}
+
+
 # --- 3. a damaged weights .json is named --------------------------------------------------------------
 def test_truncated_weights_json_names_the_file_and_the_fix(tmp_path):
     meta = released_copy(tmp_path).with_suffix(".json")

@@ -1,6 +1,7 @@
 """`python -m hip_lite reproduce`: run the notebooks in order with papermill, skipping up-to-date ones."""
 from __future__ import annotations
 
+import ast
 import hashlib
 import json
 import os
@@ -62,7 +63,8 @@ def reproduce(scale: str = "ci", only: list[str] | None = None, out: str | Path 
     for env in envs or ():
         get_domain(env)
     notebooks = list_notebooks(only)   # before making `out`: a bad --only leaves nothing behind
-    out = Path(out) if out else runs_dir(scale) / "notebooks"
+    # absolute: the kernel runs in notebooks/, and its log lies beside the executed copy
+    out = Path(out).resolve() if out else runs_dir(scale) / "notebooks"
     out.mkdir(parents=True, exist_ok=True)
     stamp_path, times_path = out / ".stamps.json", out / ".seconds.json"
     stamps = json.loads(stamp_path.read_text()) if stamp_path.exists() else {}
@@ -121,13 +123,28 @@ def _run_once(papermill, notebook: Path, target: Path, parameters: dict, fingerp
     return {"notebook": label, "status": "ran", "seconds": round(took, 1)}
 
 
+def changed_parameters(notebook: Path, parameters: dict) -> dict:
+    """The parameters that differ from the notebook's own defaults: papermill adds an "injected-parameters"
+    cell for any it is given, so a run at the defaults (ci) keeps the notebook as it is written."""
+    defaults = {name: p["default"] for name, p in papermill.inspect_notebook(str(notebook)).items()}
+    return {k: v for k, v in parameters.items() if k not in defaults or _literal(defaults[k]) != v}
+
+
+def _literal(source: str):
+    try:
+        return ast.literal_eval(source)
+    except (ValueError, SyntaxError):   # an expression, not a literal: never equal to a given value
+        return object()
+
+
 def _execute_into(papermill, notebook: Path, target: Path, parameters: dict) -> None:
     """Execute `notebook` into `target`, which only an interrupt leaves untouched: papermill writes
     as it goes, so it writes a hidden partial copy that replaces `target` when the run ends."""
     partial = target.with_name(f".{target.stem}.partial.ipynb")
     manager = type("KernelManager", (_KernelLogManager,), {"log_path": target.with_name(f".{target.stem}.kernel.log")})
     try:
-        papermill.execute_notebook(str(notebook), str(partial), parameters=parameters, cwd=str(NOTEBOOK_DIR),
+        papermill.execute_notebook(str(notebook), str(partial), parameters=changed_parameters(notebook, parameters),
+                                   cwd=str(NOTEBOOK_DIR),
                                    kernel_name="python3", progress_bar=progress_enabled(), kernel_manager_class=manager)
     except KeyboardInterrupt:
         partial.unlink(missing_ok=True)   # the previous complete copy, if any, stays, with its stamp

@@ -144,20 +144,21 @@ def plot_states(states: np.ndarray, actions: np.ndarray | None = None):
 
 
 def task_browser(domain, split: str = "unseen", n: int = 50, seed: int = 0):
-    """An ipywidgets browser: pick a split and a task index, see its first observation, goal and plan."""
+    """An ipywidgets browser: pick a split and a task (counted from 1, as the plan scrubber counts), see its
+    first observation, goal and plan."""
     env = domain.make_env()
 
-    def show(split=split, index=0):
-        task = domain.sample_tasks(split, n, seed)[index]
-        obs = env.reset(task)
+    def show(split=split, task=1):
+        drawn = domain.sample_tasks(split, n, seed)[task - 1]
+        obs = env.reset(drawn)
         fig, ax = plt.subplots(figsize=(4, 3))
         ax.imshow(obs)
         ax.axis("off")
-        ax.set_title(domain.goal_text(task), fontsize=7)
+        ax.set_title(f"{split} task {task} of {n}: {domain.goal_text(drawn)}", fontsize=7, wrap=True)
         plt.show()
         print("plan:\n  " + "\n  ".join(env.plan()))
 
-    return widgets.interactive(show, split=["seen", "unseen"], index=widgets.IntSlider(0, 0, n - 1))
+    return widgets.interactive(show, split=["seen", "unseen"], task=widgets.IntSlider(1, 1, n))
 
 
 def plan_strips(plans: np.ndarray, truths: np.ndarray, subgoals: list[str], n: int = 8,

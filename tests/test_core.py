@@ -161,6 +161,28 @@ def test_warm_start_continues_released_weights_on_an_empty_cache(tmp_path):
     assert _regression_run(50, ArtifactCache(tmp_path / "none"), lambda: None).log.steps[0] == 0
 
 
+class _Standardised(torch.nn.Module):
+    """A regression whose target statistics are a buffer its make_loss sets from the data."""
+    def __init__(self):
+        super().__init__()
+        self.lin = torch.nn.Linear(1, 1)
+        self.register_buffer("target_mean", torch.zeros(1))
+
+
+def test_the_datas_statistics_replace_those_a_start_brought(tmp_path):
+    """A start's buffers (another scene's normalisation) give way to this run's data: its network is trained
+    on targets standardised by the data, so the buffers it predicts with must be the data's."""
+    def make_loss(net):
+        net.target_mean.fill_(5.0)          # this run's data
+        return lambda net, rng: (net.lin(torch.ones(1, 1)) - 1.0).pow(2).mean()
+    start = _Standardised().state_dict()
+    start["target_mean"] = torch.full((1,), 3.0)    # what the start was trained under
+    for log in (TrainLog(start_only=True), TrainLog()):   # a first start, a continued run
+        result = train_resumable("toy", {"log": log.start_only}, "toy-1", _Standardised(), make_loss, 3, 0.1,
+                                 cache=ArtifactCache(tmp_path), extendable=True, warm_start=lambda: (start, log))
+        assert result.model.target_mean.item() == 5.0
+
+
 def test_mean_and_stderr_over_seeds():
     mean, se = mean_and_stderr([1.0, 0.0, 0.5])
     assert mean == pytest.approx(0.5) and se == pytest.approx(0.5 / np.sqrt(3))   # sample std 0.5

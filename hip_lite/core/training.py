@@ -173,7 +173,8 @@ def train_resumable(name: str, config: Any, code_version: str, model: torch.nn.M
     """Train `model` for `steps` AdamW steps of `loss(model, rng)`, resuming from the cache.
 
     `make_loss(model)` loads the data (and may set data-derived buffers such as normalisation
-    statistics); it is only called when there is training left to do, so loading a finished
+    statistics, after any checkpoint or warm start has loaded: the buffers always describe this run's
+    data); it is only called when there is training left to do, so loading a finished
     model never touches its dataset. `after_step(model)` runs after each optimiser step (an EMA update).
 
     `extendable`: `steps` is a budget, not part of the model's identity (leave it out of `config`);
@@ -205,7 +206,6 @@ def train_resumable(name: str, config: Any, code_version: str, model: torch.nn.M
     if warm is not None and not warm[1].start_only and (not extendable or warm[1].steps_done >= steps):
         model.load_state_dict(warm[0])
         return TrainResult(model.eval(), warm[1], True, from_release=True)
-    loss_fn = distributed.writer_first(lambda: make_loss(model))   # rank 0 generates, the others load
     optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay)
     start_step, log = 0, TrainLog()
     if ckpt is not None:
@@ -217,6 +217,10 @@ def train_resumable(name: str, config: Any, code_version: str, model: torch.nn.M
         log = warm[1]
         log.start_only = False   # from here on it logs this run
         start_step = log.steps_done
+    # After the start's weights: the buffers make_loss derives from the data (normalisation) replace any a
+    # start carried. Training targets are standardised by the data's statistics, so these are the ones the
+    # network learns under; a start from another scene's model brought that scene's.
+    loss_fn = distributed.writer_first(lambda: make_loss(model))   # rank 0 generates, the others load
 
     step_loss = distributed.data_parallel(model, loss_fn)   # under torchrun, after every rank holds the same start
 

@@ -52,6 +52,8 @@ RUNGS = (
     Rung("more f_phi data", "calibrated", "f_phi trained on the rows of 4,000 seen tasks (was 1,000)"),
     Rung("scene targets", "calibrated", "f_phi also learns what the scene shows: which colours stand as blocks and bowls "
                                         "(paint-block), which objects are in the brown box and which are dirty (object-arrange)"),
+    Rung("own statistics", "calibrated", "p_psi and the video model normalise with their own training data's statistics "
+                                         "(started from legacy releases, they had kept the legacy scene's)"),
 )
 
 

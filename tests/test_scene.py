@@ -5,6 +5,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from hip_lite.core import scene
 from hip_lite.report import pixel_tolerance
@@ -123,3 +124,27 @@ def test_the_ladder_keeps_its_rungs_in_ladder_order_and_sums_what_they_cost(tmp_
     ladder.record("paint-block", row("wider head", 0.84, 0.22))
     lines = ladder.ladder_lines("paint-block", ladder.committed_rungs("paint-block"))
     assert "in the models of rung 'wider head'" in lines[3] and "not measured yet" in lines[-1]
+
+
+def test_a_rung_takes_more_seeds_of_its_closed_loop(tmp_path, monkeypatch):
+    from hip_lite.core import figures
+    from hip_lite.report import ladder
+
+    monkeypatch.setattr(figures, "figures_dir", lambda scale: tmp_path)
+    loop = lambda success, first: {"success": [success], "progress": [0.5],
+                                   "completion_after": {"first plan": [first, 50], "after a failed plan": [1, 9]}}
+    ladder.record("paint-block", {"name": "wider head", "plan_success": 0.8, "seeds": [0], "loop_tasks": 50,
+                                  "seconds": 10.0, "loop": {"hip": loop(0.2, 30)}})
+    asked = []
+
+    def closed_loop(env, tasks, seeds, workers=1):
+        asked.append(list(seeds))
+        return {"hip": {"success": [0.4] * len(seeds), "progress": [0.6] * len(seeds),
+                        "completion_after": {"first plan": (40, 50), "after a failed plan": (2, 10)}}}
+    monkeypatch.setattr(ladder, "closed_loop", closed_loop)
+    row = ladder.with_seeds("paint-block", "wider head", [0, 1])
+    assert asked == [[1]] and row["seeds"] == [0, 1] and row["plan_success"] == 0.8
+    assert row["loop"]["hip"]["success"] == [0.2, 0.4] and row["loop"]["hip"]["progress"] == [0.5, 0.6]
+    assert row["loop"]["hip"]["completion_after"] == {"first plan": [70, 100], "after a failed plan": [3, 19]}
+    with pytest.raises(ValueError, match="not measured yet"):
+        ladder.with_seeds("paint-block", "point maps", [1])

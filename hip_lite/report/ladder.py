@@ -188,6 +188,25 @@ def ladder_figure(ladders: dict[str, list[dict]]):
     return fig
 
 
+def with_seeds(env: str, name: str, seeds, workers: int = 1) -> dict:
+    """Committed rung `name` with its closed loop run on `seeds` as well (those it lacks): plan success as it
+    was, each planner's success and progress per seed, `completion_after` summed. The released models must
+    be the ones the rung was measured with."""
+    row = next((r for r in committed_rungs(env) if r["name"] == name), None)
+    if row is None:
+        raise ValueError(f"rung {name!r} of {env} is not measured yet: python -m hip_lite.report.ladder "
+                         f"--env {env} --rung {name!r}")
+    new = [s for s in seeds if s not in row["seeds"]]
+    began = time.time()
+    for planner, more in closed_loop(env, row["loop_tasks"], new, workers).items():
+        loop = row["loop"][planner]
+        loop["success"] += more["success"]
+        loop["progress"] += more["progress"]
+        loop["completion_after"] = {k: [a + b for a, b in zip(done, more["completion_after"][k])]
+                                    for k, done in loop["completion_after"].items()}
+    return {**row, "seeds": row["seeds"] + new, "seconds": round(row["seconds"] + time.time() - began, 1)}
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(prog="python -m hip_lite.report.ladder", description="measure one rung of the ladder")
     parser.add_argument("--env", required=True)
@@ -195,12 +214,17 @@ def main(argv=None) -> None:
     parser.add_argument("--tasks", type=int, default=50, help="unseen tasks per seed in the closed loop")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--add-seeds", action="store_true",
+                        help="run the committed rung's closed loop on --seeds it lacks; its plan success stays")
     argv = sys.argv[1:] if argv is None else argv
     args = parser.parse_args(argv)
     scene = rung(args.rung).scene
     if active_scene() != scene:    # the scene is read at import: measure in a process built with it
         sys.exit(run_in_scene(scene, "hip_lite.report.ladder", argv))
-    row = measure(args.env, args.rung, args.tasks, tuple(args.seeds), args.workers)
+    if args.add_seeds:
+        row = with_seeds(args.env, args.rung, args.seeds, args.workers)
+    else:
+        row = measure(args.env, args.rung, args.tasks, tuple(args.seeds), args.workers)
     record(args.env, row)
     print(f"{args.env} / {args.rung}: plan success {row['plan_success']:.2f}, closed loop "
           + ", ".join(f"{p} {100 * np.mean(v['success']):.1f} %" for p, v in row["loop"].items()))

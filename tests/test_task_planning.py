@@ -204,6 +204,33 @@ def test_later_config_fields_leave_older_identities_alone(small_lm):
     assert oa["readout"] == "decoder" and oa["mirror"] is True and "frame_encoder" in oa
 
 
+def test_a_later_cycle_starts_from_the_weights_the_cycle_before_ends_with(monkeypatch, small_lm):
+    from hip_lite.core.training import TrainLog, TrainResult
+    cfg = replace(tp.classifier_config("paint-block", "ci"), cycles=2)
+    started = []
+
+    def train_resumable(name, identity, code, model, make_loss, steps, *args, warm_start=None, **kwargs):
+        cycle = identity.get("cycles", 1)
+        started.append((cycle, warm_start()))     # the start of a later cycle trains the ones before it
+        for p in model.parameters():              # each cycle leaves its mark on the weights
+            p.data.fill_(float(cycle))
+        return TrainResult(model, TrainLog([steps - 1], [0.0], [60.0 * cycle]), True)
+    monkeypatch.setattr(tp, "train_resumable", train_resumable)
+    tp.train_classifier(cfg, small_lm)
+    assert [cycle for cycle, _ in started] == [1, 2] and started[0][1] is None
+    state, log = started[1][1]
+    names = [n for n, _ in tp.make_classifier(cfg, 4, 4).named_parameters()]
+    assert log.start_only and all(bool((state[n] == 1).all()) for n in names)   # cycle 2 begins where 1 ended
+    assert log.seconds_before == 60.0                                           # and its time counts cycle 1's
+    # this cycle's own release, where there is one, is taken as it is: nothing before it trains again
+    release = ({n: torch.zeros(1) for n in names}, TrainLog([29], [0.0], [0.0]))
+    monkeypatch.setattr(type(tp.MODEL), "warm_start", lambda self, identity, env=None:
+                        (lambda: release if identity.get("cycles") == 2 else None))
+    started.clear()
+    tp.train_classifier(cfg, small_lm)
+    assert [cycle for cycle, _ in started] == [2] and started[0][1][1].steps == [29]
+
+
 def test_the_calibrated_f_phi_reads_the_refit_heads_extra_tasks(monkeypatch):
     monkeypatch.setenv("HIP_LITE_SCENE", "calibrated")
     extra = tp.classifier_config("paint-block", "full").extra_tasks

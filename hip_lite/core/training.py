@@ -80,6 +80,7 @@ class TrainLog:
     losses: list[float] = field(default_factory=list)
     seconds: list[float] = field(default_factory=list)   # cumulative training wall time
     start_only: bool = False   # a warm start's log that marks initial weights, not a finished run (`legacy_start`)
+    seconds_before: float = 0.0   # training time that went into such initial weights, counted in this run's time
 
     def append(self, step: int, loss: float, seconds: float) -> None:
         self.steps.append(step)
@@ -231,7 +232,7 @@ def train_resumable(name: str, config: Any, code_version: str, model: torch.nn.M
                    {"model": model.state_dict(), "optimizer": optimizer.state_dict(), "step": step, "log": log})
 
     began, last_save = time.time(), time.time()
-    offset = log.seconds[-1] if log.seconds else 0.0
+    offset = log.seconds[-1] if log.seconds else log.seconds_before
     model.train()
     bar = tqdm(range(start_step, steps), initial=start_step, total=steps, desc=name,
                disable=not progress_enabled() or not distributed.is_writer(), leave=False)

@@ -22,7 +22,7 @@ from hip_lite.core.cache import ArtifactCache
 from hip_lite.core.release import TrainedModel
 from hip_lite.core.scales import get_scale
 from hip_lite.core.scene import calibrated
-from hip_lite.core.training import TrainResult, train_resumable
+from hip_lite.core.training import TrainLog, TrainResult, train_resumable
 from hip_lite.core.weights import fingerprint
 from hip_lite.envs import EXTRA_SEED, domain_settings, extra_seen_tasks
 from hip_lite.envs.base import words
@@ -56,12 +56,14 @@ class ClassifierConfig:
                               # that loss beside the choice's
     pixel_tokens: bool = False  # decoder only: its image tokens also read the pixels through convolutions
                                 # trained with it (`CandidateDecoder`), beside the frozen frame encoder's
+    cycles: int = 1           # > 1: after its `steps`, train `steps` more, this many times in all, each cycle from the
+                              # last one's weights with a fresh optimiser, warm-up and cosine decay
 
 
 # Fields added after the first f_phi releases: left out of the identity at these values, so that
 # those releases (paint-block, kitchen-tasks) still load.
 _LATER_FIELDS = {"readout": "mlp", "mirror": False, "goal_context": True, "extra_tasks": 0, "aux_weight": 0.0,
-                 "pixel_tokens": False}
+                 "pixel_tokens": False, "cycles": 1}
 
 
 # The calibrated f_phi's steps with its scene targets. Paint-block's continues from its legacy release; their loss
@@ -69,6 +71,9 @@ _LATER_FIELDS = {"readout": "mlp", "mirror": False, "goal_context": True, "extra
 # the calibrated frame encoder) on 4x its legacy rows: 3,000 steps (its legacy release trained 6,000 on 1,000
 # tasks) is a budget that fits a session, 12 passes over the rows; raise it and retrain to train longer.
 SCENE_TARGET_STEPS = {"paint-block": 5000, "object-arrange": 3000}
+# Object-arrange's loss was still falling at the end of those 3,000 steps (2.2 at 1,000, 1.6 at 3,000): a second
+# cycle of as many steps from their weights (`ClassifierConfig.cycles`) trains on without retraining the first.
+SCENE_TARGET_CYCLES = {"object-arrange": 2}
 
 
 def classifier_config(env: str, scale: str, train_tasks: int | None = None) -> ClassifierConfig:
@@ -78,9 +83,9 @@ def classifier_config(env: str, scale: str, train_tasks: int | None = None) -> C
     if calibrated(env):   # 4x the rows: the refit head's extra seen tasks (their dataset is generated once for both)
         full = replace(full, extra_tasks=extra_seen_tasks(env))
     if calibrated(env) and env in scene_targets.TARGETS:   # and what the scene shows, learned beside the choice
-        full = replace(full, aux_weight=1.0, steps=SCENE_TARGET_STEPS[env])
+        full = replace(full, aux_weight=1.0, steps=SCENE_TARGET_STEPS[env], cycles=SCENE_TARGET_CYCLES.get(env, 1))
     cfg = full if get_scale(scale).name == "full" else replace(full, train_tasks=get_scale(scale).train_tasks,
-                                                                 steps=100, batch_size=32, extra_tasks=0)
+                                                                 steps=100, batch_size=32, extra_tasks=0, cycles=1)
     return cfg if train_tasks is None else replace(cfg, train_tasks=train_tasks)
 
 
@@ -299,9 +304,26 @@ def train_classifier(cfg: ClassifierConfig, lm: LanguageModel, minutes: float | 
         return loss_fn
 
     identity = _identity(cfg, model, lm)
+    warm_start = MODEL.warm_start(identity, cfg.env)
+    if cfg.cycles > 1:
+        warm_start = _after_cycle(warm_start, replace(cfg, cycles=cfg.cycles - 1), lm, minutes, workers, cache)
     return train_resumable("subgoal_classifier", identity, CODE_VERSION, model, make_loss, cfg.steps, cfg.lr,
-                           cfg.weight_decay, cfg.seed, minutes, cache,
-                           warm_start=_with_initial(model, MODEL.warm_start(identity, cfg.env)))
+                           cfg.weight_decay, cfg.seed, minutes, cache, warm_start=_with_initial(model, warm_start))
+
+
+def _after_cycle(released, before: ClassifierConfig, lm: LanguageModel, minutes, workers, cache):
+    """The start of a later cycle: this run's release if there is one, else the weights the cycles `before` it end
+    with (trained, or taken from the cache or their release), as initial weights of a run of its own whose training
+    time counts theirs."""
+    def start():
+        warm = released()
+        if warm is not None and not warm[1].start_only:   # not another scene's release: that would skip the cycles
+            return warm
+        result = train_classifier(before, lm, minutes, workers, cache)
+        if not result.done:
+            raise RuntimeError(f"f_phi's cycle {before.cycles} stopped before its end: rerun to continue it")
+        return result.model.state_dict(), TrainLog(start_only=True, seconds_before=result.log.seconds[-1])
+    return start
 
 
 def _with_initial(model: nn.Module, warm_start):

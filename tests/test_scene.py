@@ -119,11 +119,45 @@ def test_the_ladder_keeps_its_rungs_in_ladder_order_and_sums_what_they_cost(tmp_
     assert ladder.committed_rungs("object-arrange") == []
     assert len(ladder.ladder_figure({"paint-block": rungs}).axes) == 1
     lines = ladder.ladder_lines("paint-block", rungs)
-    assert len(lines) == 1 + len(ladder.RUNGS) and "62%" in lines[2] and "not measured yet" in lines[3]
+    assert len(lines) == 1 + len(ladder.rungs_of("paint-block")) and "62%" in lines[2] and "not measured yet" in lines[3]
     # a rung skipped before a measured one was trained into that one's models: not "not measured yet"
     ladder.record("paint-block", row("wider head", 0.84, 0.22))
     lines = ladder.ladder_lines("paint-block", ladder.committed_rungs("paint-block"))
     assert "in the models of rung 'wider head'" in lines[3] and "not measured yet" in lines[-1]
+
+
+def test_a_task_level_rung_measures_hip_alone_and_keeps_the_rest_of_the_rung_before(tmp_path, monkeypatch):
+    from hip_lite.core import figures
+    from hip_lite.report import ladder
+
+    monkeypatch.setattr(figures, "figures_dir", lambda scale: tmp_path)
+    monkeypatch.setenv("HIP_LITE_SCENE", "calibrated")
+    monkeypatch.setattr(ladder, "active_scene", lambda: "calibrated")
+    monkeypatch.setattr(ladder, "training_minutes", lambda env: {"f_phi": 1.0})
+    task_rung = next(r for r in ladder.RUNGS if r.task_level)
+    other = "paint-block" if task_rung.env != "paint-block" else "object-arrange"
+    names = [r.name for r in ladder.rungs_of(task_rung.env)]
+    assert task_rung.name not in [r.name for r in ladder.rungs_of(other)]    # another domain's ladder lacks it
+    before = names[names.index(task_rung.name) - 1]
+    with pytest.raises(ValueError, match="has not measured"):
+        ladder.measure(task_rung.env, task_rung.name)
+    oracle = {"success": [0.6, 0.5], "progress": [0.9, 0.8], "completion_after": {"first plan": [90, 100]}}
+    ladder.record(task_rung.env, {"name": before, "plan_success": 0.8, "outcomes": {"done": 0.8}, "pick_error_cm": 1.0,
+                                  "place_error_cm": 1.0, "seconds_per_plan": 2.0, "cases": 100, "given_oracle_maps": {},
+                                  "seeds": [0, 2], "loop_tasks": 50, "seconds": 10.0,
+                                  "loop": {"hip": {"success": [0.2, 0.3]}, "hip-oracle-subgoals": oracle}})
+    asked = []
+
+    def closed_loop(env, tasks, seeds, workers=1, planners=ladder.LOOP_PLANNERS):
+        asked.append((tasks, list(seeds), tuple(planners)))
+        return {p: {"success": [0.4] * len(seeds)} for p in planners}
+    monkeypatch.setattr(ladder, "closed_loop", closed_loop)
+    monkeypatch.setattr(ladder, "plan_success", lambda env: pytest.fail("a task-level rung plans nothing again"))
+    row = ladder.measure(task_rung.env, task_rung.name)
+    assert asked == [(50, [0, 2], ("hip",))] and row["carried_from"] == before and row["plan_success"] == 0.8
+    assert row["loop"]["hip"]["success"] == [0.4, 0.4] and row["loop"]["hip-oracle-subgoals"] == oracle
+    with pytest.raises(ValueError, match="alone"):
+        ladder.measure(other, task_rung.name)
 
 
 def test_a_rung_takes_more_seeds_of_its_closed_loop(tmp_path, monkeypatch):

@@ -39,6 +39,9 @@ class Rung:
     name: str
     scene: str
     change: str          # what this rung adds to the one before, in words
+    env: str | None = None       # the one domain the change is made in (None: every domain)
+    task_level: bool = False     # it changes f_phi alone: plan success and the oracle-subgoal loop, which never read
+                                 # f_phi, are the rung before's (`measure`)
 
 
 RUNGS = (
@@ -54,7 +57,17 @@ RUNGS = (
                                         "(paint-block), which objects are in the brown box and which are dirty (object-arrange)"),
     Rung("own statistics", "calibrated", "p_psi and the video model normalise with their own training data's statistics "
                                          "(started from legacy releases, they had kept the legacy scene's)"),
+    Rung("second f_phi cycle", "calibrated", "f_phi trains a second cycle of 3,000 steps from its first's weights (its "
+                                             "loss was still falling)", env="object-arrange", task_level=True),
 )
+# what a task-level rung keeps of the rung before it
+PLAN_FIELDS = ("plan_success", "outcomes", "pick_error_cm", "place_error_cm", "seconds_per_plan", "cases",
+               "given_oracle_maps")
+
+
+def rungs_of(env: str) -> list[Rung]:
+    """The rungs that apply to `env`, in ladder order."""
+    return [r for r in RUNGS if r.env in (None, env)]
 
 
 def rung(name: str) -> Rung:
@@ -90,10 +103,10 @@ def plan_success(env: str, n_cases: int = 100, seed: int = 0) -> dict:
             "given_oracle_maps": given}
 
 
-def closed_loop(env: str, tasks: int, seeds, workers: int = 1) -> dict:
-    """Success, progress and `completion_after` of each of `LOOP_PLANNERS` on unseen tasks, per seed."""
+def closed_loop(env: str, tasks: int, seeds, workers: int = 1, planners=LOOP_PLANNERS) -> dict:
+    """Success, progress and `completion_after` of each of `planners` on unseen tasks, per seed."""
     out = {}
-    for planner in LOOP_PLANNERS:
+    for planner in planners:
         reports = [evaluate(env, planner, "unseen", tasks, seed=s, scale="full", workers=workers, progress=True)
                    for s in seeds]
         out[planner] = {"success": [r["success_rate"] for r in reports], "progress": [r["progress_rate"] for r in reports],
@@ -112,17 +125,36 @@ def measure(env: str, name: str, loop_tasks: int = 50, seeds=(0,), workers: int 
     if active_scene() != r.scene:
         raise RuntimeError(f"rung {name!r} needs {SCENE_ENV_VAR}={r.scene} (this process: {active_scene()}); "
                            f"run python -m hip_lite.report.ladder --env {env} --rung {name!r}")
+    if r.env not in (None, env):
+        raise ValueError(f"rung {name!r} is a change to {r.env} alone")
     began = time.time()
-    row = {**asdict(r), **plan_success(env), "loop": closed_loop(env, loop_tasks, seeds, workers),
-           "loop_tasks": loop_tasks, "seeds": list(seeds), "training_minutes": training_minutes(env)}
-    return {**row, "seconds": round(time.time() - began, 1)}
+    if r.task_level:
+        before = rung_before(env, name)
+        row = {**{k: before[k] for k in PLAN_FIELDS}, "carried_from": before["name"],
+               "loop": {**before["loop"], **closed_loop(env, before["loop_tasks"], before["seeds"], workers, ("hip",))},
+               "loop_tasks": before["loop_tasks"], "seeds": before["seeds"]}
+    else:
+        row = {**plan_success(env), "loop": closed_loop(env, loop_tasks, seeds, workers), "loop_tasks": loop_tasks,
+               "seeds": list(seeds)}
+    return {**asdict(r), **row, "training_minutes": training_minutes(env), "seconds": round(time.time() - began, 1)}
+
+
+def rung_before(env: str, name: str) -> dict:
+    """The committed rung just before `name` in `env`'s ladder; raises ValueError if it is not measured."""
+    names = [r.name for r in rungs_of(env)]
+    before = names[names.index(name) - 1]
+    row = next((r for r in committed_rungs(env) if r["name"] == before), None)
+    if row is None:
+        raise ValueError(f"rung {name!r} keeps rung {before!r}'s plans and oracle-subgoal loop, which {env} has not "
+                         f"measured: python -m hip_lite.report.ladder --env {env} --rung {before!r}")
+    return row
 
 
 def record(env: str, row: dict) -> None:
     """Add (or replace) a rung in the committed `figures/ladder_<env>.result.json`."""
     rungs = (load_result(f"ladder_{env}", "full") or {}).get("rungs", {})
     rungs[row["name"]] = row
-    ordered = {r.name: rungs[r.name] for r in RUNGS if r.name in rungs}
+    ordered = {r.name: rungs[r.name] for r in rungs_of(env) if r.name in rungs}
     save_result({"rungs": ordered}, f"ladder_{env}", "full", seeds=row["seeds"], tasks={"unseen": row["loop_tasks"]},
                 env=env, notebook="05_hip")
 
@@ -149,15 +181,16 @@ def ladder_lines(env: str, rows: list[dict]) -> list[str]:
     so; one after the last measured rung gives the command that measures it."""
     lines = [f"  {'rung':<18}{'plan success':>13}{'(oracle maps)':>14}{'hip':>8}{'oracle subgoals':>17}{'training min':>14}"]
     measured = {row["name"]: row for row in rows}
-    later = [i for i, r in enumerate(RUNGS) if r.name in measured]
-    for i, r in enumerate(RUNGS):
+    ladder = rungs_of(env)
+    later = [i for i, r in enumerate(ladder) if r.name in measured]
+    for i, r in enumerate(ladder):
         if r.name in measured:
             s = rung_summary(measured[r.name])
             given = "" if s["plan_success_oracle_maps"] is None else f"{s['plan_success_oracle_maps']:.0f}%"
             lines.append(f"  {s['rung']:<18}{s['plan_success']:>12.0f}%{given:>14}{s['hip']:>7.1f}%"
                          f"{s['hip-oracle-subgoals']:>16.1f}%{s['training_minutes']:>14.0f}")
         elif later and i < later[-1]:
-            together = RUNGS[min(j for j in later if j > i)].name
+            together = ladder[min(j for j in later if j > i)].name
             lines.append(f"  {r.name:<18}not on its own: in the models of rung '{together}', measured with it")
         else:
             lines.append(f"  {r.name:<18}not measured yet: python -m hip_lite.report.ladder --env {env} --rung '{r.name}'")

@@ -236,3 +236,14 @@ def test_dataset_generation(arrange):
     assert data.frames.shape == (sum(per_task), 16, 48, 64, 3) and data.frames.dtype == np.uint8
     assert all(len(c) == arrange.num_candidates for c in data.candidates)
     assert [c[label] for c, label in zip(data.candidates, data.labels)] == data.subgoals
+
+
+def test_the_labelled_scene_names_every_object_where_it_stands(arrange):
+    from hip_lite.report import visualize
+    task = arrange.sample_tasks("unseen", 1, 0)[0]
+    fig = visualize.labelled_scene(arrange, task)
+    labels = {t.get_text(): t.xy for t in fig.axes[1].texts}
+    assert set(labels) == {*task.targets, *task.distractors} - {task.dirty} | {f"{task.dirty} (dirty)"}
+    large = fig.axes[1].images[0].get_array()
+    assert large.shape[:2] == (5 * 48, 5 * 64) and fig.axes[0].images[0].get_array().shape[:2] == (48, 64)
+    assert all(0 <= col < 5 * 64 and 0 <= row < 5 * 48 for col, row in labels.values())   # each points into the view

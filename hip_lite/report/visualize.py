@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import textwrap
+from dataclasses import replace
 from pathlib import Path
 
 import ipywidgets as widgets
@@ -9,6 +10,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
+from hip_lite.envs.camera import Camera
 from hip_lite.visual.guidance import HIP_SETTING
 from hip_lite.visual.video_metrics import video_measure
 
@@ -113,6 +115,48 @@ def image_grid(images, titles=None, ncols: int = 4, scale: float = 2.2):
                 ax.set_title("\n".join(textwrap.wrap(titles[i], 34)), fontsize=7)
     fig.tight_layout()
     return fig
+
+
+def labelled_scene(domain, task, zoom: int = 5):
+    """A task's first frame beside the same view rendered `zoom` times larger, each object named where it stands
+    (the dirty one marked): at 48 x 64 pixels an object is a few pixels wide, too small to tell which is which."""
+    small_camera = Camera()
+    camera = replace(small_camera, height=zoom * small_camera.height, width=zoom * small_camera.width)
+    with domain.make_env(camera=camera) as env:
+        large = env.reset(task)
+        where = {name: camera.project(env.pose(body)[:3]) for name, body in env.body_of.items()}
+        dirty = set(env.dirty)
+    small = np.asarray(Image.fromarray(large).resize((small_camera.width, small_camera.height), Image.BILINEAR))
+    fig, (ax_small, ax_large) = plt.subplots(1, 2, figsize=(10.5, 3.9), gridspec_kw={"width_ratios": [1, 2.2]})
+    ax_small.imshow(small)
+    ax_small.set_title(f"what the models see ({small_camera.height} x {small_camera.width})", fontsize=8)
+    ax_large.imshow(large)
+    ax_large.set_title(f"the same view, {zoom}x (bold: the goal's objects; grey: distractors)", fontsize=8)
+    fig.suptitle(f"goal: {domain.goal_text(task)}", fontsize=9)
+    placed = []
+    for name, (col, row) in where.items():
+        label = name + (" (dirty)" if name in dirty else "")
+        x, y = _free_spot(col, row, 4.2 * zoom / 5 * len(label), 10.0 * zoom / 5, placed)   # 7 pt text at this size
+        target = name in task.targets
+        ax_large.annotate(label, (col, row), xytext=(x, y), textcoords="data", ha="center", va="center", fontsize=7,
+                          color="black" if target else "dimgray", fontweight="bold" if target else "normal",
+                          bbox=dict(boxstyle="round,pad=0.15", fc="white", alpha=0.75, lw=0))
+    for ax in (ax_small, ax_large):
+        ax.axis("off")
+    fig.tight_layout()
+    return fig
+
+
+def _free_spot(col: float, row: float, width: float, height: float, placed: list) -> tuple[float, float]:
+    """Where a label of this size (image pixels) goes near (col, row): below, above, right or left of it, the first
+    that overlaps no label already `placed` (appended to it); below when none is free."""
+    gap = height + 3
+    spots = [(col, row + gap), (col, row - gap), (col + width / 2 + 8, row), (col - width / 2 - 8, row)]
+    free = [(x, y) for x, y in spots
+            if all(abs(x - px) > (width + pw) / 2 or abs(y - py) > (height + ph) / 2 for px, py, pw, ph in placed)]
+    x, y = (free or spots)[0]
+    placed.append((x, y, width, height))
+    return x, y
 
 
 def episode_figure(clips, goal: str, frames_per_subgoal: int = 6, note: str | None = None):

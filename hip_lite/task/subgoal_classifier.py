@@ -56,8 +56,8 @@ class ClassifierConfig:
                               # that loss beside the choice's
     pixel_tokens: bool = False  # decoder only: its image tokens also read the pixels through convolutions
                                 # trained with it (`CandidateDecoder`), beside the frozen frame encoder's
-    cycles: int = 1           # > 1: after its `steps`, train `steps` more, this many times in all, each cycle from the
-                              # last one's weights with a fresh optimiser, warm-up and cosine decay
+    cycles: int = 1           # how many runs of `steps` it trains, each after the first starting from the last one's
+                              # weights with a fresh optimiser, warm-up and cosine decay
 
 
 # Fields added after the first f_phi releases: left out of the identity at these values, so that
@@ -69,7 +69,7 @@ _LATER_FIELDS = {"readout": "mlp", "mirror": False, "goal_context": True, "extra
 # The calibrated f_phi's steps with its scene targets. Paint-block's continues from its legacy release; their loss
 # falls slowly at first (after 1,000 steps it chose no better). Object-arrange's decoder starts afresh (it reads
 # the calibrated frame encoder) on 4x its legacy rows: 3,000 steps (its legacy release trained 6,000 on 1,000
-# tasks) is a budget that fits a session, 12 passes over the rows; raise it and retrain to train longer.
+# tasks) is a budget that fits a session, 12 passes over the rows; more cycles of it train longer.
 SCENE_TARGET_STEPS = {"paint-block": 5000, "object-arrange": 3000}
 # Object-arrange's loss was still falling at the end of those 3,000 steps (2.2 at 1,000, 1.6 at 3,000): a second
 # cycle of as many steps from their weights (`ClassifierConfig.cycles`) trains on without retraining the first.

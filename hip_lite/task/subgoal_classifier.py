@@ -71,9 +71,10 @@ _LATER_FIELDS = {"readout": "mlp", "mirror": False, "goal_context": True, "extra
 # the calibrated frame encoder) on 4x its legacy rows: 3,000 steps (its legacy release trained 6,000 on 1,000
 # tasks) is a budget that fits a session, 12 passes over the rows; more cycles of it train longer.
 SCENE_TARGET_STEPS = {"paint-block": 5000, "object-arrange": 3000}
-# Object-arrange's loss was still falling at the end of those 3,000 steps (2.2 at 1,000, 1.6 at 3,000): a second
-# cycle of as many steps from their weights (`ClassifierConfig.cycles`) trains on without retraining the first.
-SCENE_TARGET_CYCLES = {"object-arrange": 2}
+# Object-arrange's loss was still falling at the end of those 3,000 steps (2.2 at 1,000, 1.6 at 3,000): more cycles
+# of as many steps from their weights (`ClassifierConfig.cycles`) train on without retraining the first (loss 0.84
+# after the second, 0.46 after the third, 0.30 after the fourth).
+SCENE_TARGET_CYCLES = {"object-arrange": 4}
 
 
 def classifier_config(env: str, scale: str, train_tasks: int | None = None) -> ClassifierConfig:

@@ -5,7 +5,7 @@ from hip_lite.core.scales import FRAMES_PER_SUBGOAL as T
 from hip_lite.envs.oracle import oracle_states
 from hip_lite.envs.robot import actions_from_states
 from hip_lite.planners import OraclePlanner, SubgoalPlan
-from hip_lite.planners.diagnosis import DiagnosedPlanner, failure_cause
+from hip_lite.planners.diagnosis import DiagnosedPlanner, failure_cause, retry_probe
 from hip_lite.planners.episodes import run_episode
 
 
@@ -92,3 +92,39 @@ def test_steps_and_episodes_count_a_completed_subgoal_the_same_way(paint_block):
         steps = diagnosed.finish()
     assert steps[0].held_before and not steps[0].completed and not result.completed[0]
     assert [s.completed for s in steps] == result.completed and all(result.completed[1:])
+
+
+class DropsThenReplays(OraclePlanner):
+    """First call: the oracle's actions for the scene with the suction let go halfway through the carry (the
+    block falls on the way, and the scene changes); second call: the same actions intact, which complete the
+    subgoal only in the scene they were planned for; then the oracle."""
+
+    def __init__(self):
+        super().__init__()
+        self.name, self.calls = "drops-then-replays", 0
+
+    def plan(self, obs, timer):
+        self.calls += 1
+        if self.calls == 2:
+            return self.planned
+        plan = super().plan(obs, timer)
+        if self.calls == 1:
+            self.planned, dropped = plan, plan.actions.copy()
+            held = np.flatnonzero(dropped[:, -1] > 0.5)
+            dropped[(held[0] + held[-1]) // 2:, -1] = 0.0
+            plan = SubgoalPlan(plan.subgoal, dropped)
+        return plan
+
+
+def test_the_retry_probe_tells_a_scene_that_fails_every_plan_from_a_scene_a_failure_left(paint_block):
+    task = paint_block.sample_tasks("unseen", 1, 0)
+    stuck = retry_probe(paint_block, StandStill(), task)
+    n = stuck["failed plans"]
+    assert n == paint_block.max_subgoals                          # every plan of the episode failed
+    assert stuck["planned again from the scene before"] == (0, n)
+    assert stuck["the oracle from the scene after"] == (n, n)    # standing still leaves a scene the oracle can do
+    assert stuck["the episodes' plans after a failed plan"] == (0, n - 1)
+    # the probe takes the second call: it replays the first plan, intact, in the scene before the drop
+    dropped = retry_probe(paint_block, DropsThenReplays(), task)
+    assert dropped["failed plans"] == 1 and dropped["planned again from the scene before"] == (1, 1)
+    assert dropped["the episodes' plans after a failed plan"] == (1, 1)     # the oracle, from where the block fell

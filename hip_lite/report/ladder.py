@@ -8,6 +8,8 @@ Every rung adds one change to the rung before and is measured the same way:
 - the closed loop on unseen tasks: success and progress of `hip` and `hip-oracle-subgoals`, and how
   often a plan completes its subgoal as a task's first plan, after a completed one and after a failed one;
 - what its models cost to train (the minutes of training, wall time, in their released weights' records).
+A measured rung can also be probed (`--retry-probe`, `planners.diagnosis.retry_probe`): does a failed plan of
+HiP with oracle subgoals fail because of the scene it started from, or because of the one a failure left?
 
 A rung's scene (hip_lite.core.scene) is fixed when the package is imported, so each rung is measured in its
 own process: `python -m hip_lite.report.ladder --env ENV --rung NAME` starts one with the rung's scene.
@@ -17,6 +19,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from collections import Counter
 from dataclasses import asdict, dataclass
 
 import matplotlib.pyplot as plt
@@ -24,8 +27,10 @@ import numpy as np
 
 from hip_lite.core.figures import load_result, save_result
 from hip_lite.core.scene import SCENE_ENV_VAR, active_scene, run_in_scene
-from hip_lite.envs import domain_settings
+from hip_lite.envs import domain_settings, get_domain
 from hip_lite.report import runtime
+from hip_lite.planners import make_planner
+from hip_lite.planners.diagnosis import retry_probe
 from hip_lite.planners.evaluation import completion_after, evaluate
 
 LOOP_PLANNERS = ("hip", "hip-oracle-subgoals")
@@ -59,6 +64,9 @@ RUNGS = (
                                          "(started from legacy releases, they had kept the legacy scene's)"),
     Rung("second f_phi cycle", "calibrated", "f_phi trains a second cycle of 3,000 steps from its first's weights (its "
                                              "loss was still falling)", env="object-arrange", task_level=True),
+    Rung("four f_phi cycles", "calibrated", "f_phi trains two more cycles of 3,000 steps, each from the last one's weights "
+                                            "(its loss still fell: 0.84 after the second, 0.46 after the third)",
+         env="object-arrange", task_level=True),
 )
 # what a task-level rung keeps of the rung before it
 PLAN_FIELDS = ("plan_success", "outcomes", "pick_error_cm", "place_error_cm", "seconds_per_plan", "cases",
@@ -197,6 +205,26 @@ def ladder_lines(env: str, rows: list[dict]) -> list[str]:
     return lines
 
 
+def retry_probe_lines(env: str, rows: list[dict]) -> list[str]:
+    """What `with_retry_probe` found on each of `env`'s rungs that has a probe: (completed, plans) per way of
+    trying a failed plan's subgoal again."""
+    lines = []
+    for row in rows:
+        probe = row.get("retry_probe")
+        if probe is None:
+            continue
+        lines.append(f"  rung '{row['name']}', HiP with oracle subgoals on {probe['tasks']} unseen tasks (seed "
+                     f"{probe['seed']}): {probe['failed plans']} failed plans; their subgoal completed when")
+        for key, label in (("planned again from the scene before", "planned again from the scene before the failure"),
+                           ("the oracle from the scene after", "the oracle carries it out from the scene after"),
+                           ("the episodes' plans after a failed plan", "(the episodes' own plans after a failed plan)")):
+            done, n = probe[key]
+            lines.append(f"    {label:<50}{done:>4} of {n:>4}" + (f"  ({done / n:.2f})" if n else ""))
+        most = Counter(p["subgoal"] for p in probe["probes"]).most_common(5)
+        lines.append("    failed most often: " + "; ".join(f"{w} ({k})" for w, k in most))
+    return lines
+
+
 def ladder_figure(ladders: dict[str, list[dict]]):
     """One panel per domain: plan success and closed-loop success of each planner, rung by rung, with the
     paper's unseen-task success of each planner as a dashed line."""
@@ -221,14 +249,31 @@ def ladder_figure(ladders: dict[str, list[dict]]):
     return fig
 
 
-def with_seeds(env: str, name: str, seeds, workers: int = 1) -> dict:
-    """Committed rung `name` with its closed loop run on `seeds` as well (those it lacks): plan success as it
-    was, each planner's success and progress per seed, `completion_after` summed. The released models must
-    be the ones the rung was measured with."""
+def committed_rung(env: str, name: str) -> dict:
+    """Committed rung `name` of `env`'s ladder; raises ValueError if it is not measured."""
     row = next((r for r in committed_rungs(env) if r["name"] == name), None)
     if row is None:
         raise ValueError(f"rung {name!r} of {env} is not measured yet: python -m hip_lite.report.ladder "
                          f"--env {env} --rung {name!r}")
+    return row
+
+
+def with_retry_probe(env: str, name: str, tasks: int = 50, seed: int = 0) -> dict:
+    """Committed rung `name` with `retry_probe` of HiP with oracle subgoals (no f_phi choice involved) on `tasks`
+    unseen tasks of `seed`, in one process. The released models must be the ones the rung was measured with."""
+    row = committed_rung(env, name)
+    began = time.time()
+    domain = get_domain(env)
+    probe = retry_probe(domain, make_planner("hip-oracle-subgoals", env), domain.sample_tasks("unseen", tasks, seed),
+                        progress=True)
+    return {**row, "retry_probe": {**probe, "tasks": tasks, "seed": seed, "seconds": round(time.time() - began, 1)}}
+
+
+def with_seeds(env: str, name: str, seeds, workers: int = 1) -> dict:
+    """Committed rung `name` with its closed loop run on `seeds` as well (those it lacks): plan success as it
+    was, each planner's success and progress per seed, `completion_after` summed. The released models must
+    be the ones the rung was measured with."""
+    row = committed_rung(env, name)
     new = [s for s in seeds if s not in row["seeds"]]
     began = time.time()
     for planner, more in closed_loop(env, row["loop_tasks"], new, workers).items():
@@ -249,11 +294,18 @@ def main(argv=None) -> None:
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--add-seeds", action="store_true",
                         help="run the committed rung's closed loop on --seeds it lacks; its plan success stays")
+    parser.add_argument("--retry-probe", action="store_true",
+                        help="probe the committed rung's failed plans with oracle subgoals (--tasks, first of --seeds)")
     argv = sys.argv[1:] if argv is None else argv
     args = parser.parse_args(argv)
     scene = rung(args.rung).scene
     if active_scene() != scene:    # the scene is read at import: measure in a process built with it
         sys.exit(run_in_scene(scene, "hip_lite.report.ladder", argv))
+    if args.retry_probe:
+        row = with_retry_probe(args.env, args.rung, args.tasks, args.seeds[0])
+        record(args.env, row)
+        print(f"{args.env} / {args.rung}: " + "; ".join(f"{k} {v}" for k, v in row["retry_probe"].items() if k != "probes"))
+        return
     if args.add_seeds:
         row = with_seeds(args.env, args.rung, args.seeds, args.workers)
     else:

@@ -121,9 +121,10 @@ class RetryProbe(DiagnosedPlanner):
         after = env.snapshot()
         env.restore(last.snapshot)
         last.snapshot = None                   # used up
-        again = self.inner.plan(last.observation, Timer())
-        env.execute(again.actions, render=False)
-        retried = again.subgoal == subgoal and bool(env.subgoal_done(subgoal))
+        again = self.inner.plan(last.observation, Timer())        # None: the planner would stop here
+        if again is not None:
+            env.execute(again.actions, render=False)
+        retried = again is not None and again.subgoal == subgoal and bool(env.subgoal_done(subgoal))
         env.restore(after)
         self.probes.append({"subgoal": subgoal, "retry_from_before": retried,
                             "oracle_from_after": self._oracle_completes(subgoal)})

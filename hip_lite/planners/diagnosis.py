@@ -26,6 +26,7 @@ from hip_lite.envs.oracle import imagined_rollout, oracle_states
 from hip_lite.envs.robot import actions_from_states
 from hip_lite.planners.base import Planner, SubgoalPlan
 from hip_lite.planners.episodes import run_episode
+from hip_lite.planners.evaluation import completion_after
 
 CAUSES = ("wrong subgoal", "bad video", "bad actions", "out of subgoals")
 
@@ -145,19 +146,15 @@ def retry_probe(domain, planner: Planner, tasks, progress: bool = False) -> dict
     """`RetryProbe` over `tasks`: how often a failed plan's subgoal completes when planned again from the scene
     before the failure, and when the oracle carries it out from the scene after; with the episodes' own plans
     after a failed plan beside them. (completed, plans) pairs throughout; `progress`: a bar on stderr."""
-    probe = RetryProbe(planner)
-    after_failed = [0, 0]
+    probe, rows = RetryProbe(planner), []
     with domain.make_env() as env:
         for task in tqdm(tasks, desc=f"retry probe, {planner.name}", unit="episode",
                          disable=not (progress and progress_enabled())):
-            result = run_episode(domain, env, probe, task)
+            rows.append(run_episode(domain, env, probe, task).as_dict())
             probe.finish()
-            for done, previous in zip(result.completed[1:], result.completed[:-1]):
-                if not previous:
-                    after_failed[0] += int(done)
-                    after_failed[1] += 1
+    after_failed = completion_after([{"results": rows}])["after a failed plan"]
     n = len(probe.probes)
     return {"failed plans": n,
             "planned again from the scene before": (sum(p["retry_from_before"] for p in probe.probes), n),
             "the oracle from the scene after": (sum(p["oracle_from_after"] for p in probe.probes), n),
-            "the episodes' plans after a failed plan": tuple(after_failed), "probes": probe.probes}
+            "the episodes' plans after a failed plan": after_failed, "probes": probe.probes}

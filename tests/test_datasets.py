@@ -1,7 +1,7 @@
 import numpy as np
 
 from hip_lite.core.cache import ArtifactCache
-from hip_lite.envs.datasets import CODE, load_dataset
+from hip_lite.envs.datasets import CODE, load_dataset, task_starts
 from hip_lite.envs.robot import actions_from_states
 
 
@@ -17,6 +17,9 @@ def test_oracle_dataset_views_and_labels(tmp_path, paint_block):
     frames, states = data.inverse_dynamics()
     assert frames.shape == (n * 16, 48, 64, 3) and states.shape == (n * 16, 7)
     same_task = data.task_index[1:] == data.task_index[:-1]
+    starts = task_starts(data.task_index)       # a task's first row starts from its task's initial scene
+    assert starts.sum() == 3 and list(starts[1:]) == list(~same_task) and starts[0]
+    assert list(task_starts([])) == [] and list(task_starts([4])) == [True]
     # consecutive subgoals of one task chain: the last frame of one clip is the first of the next
     assert all(np.array_equal(data.frames[i + 1, 0], data.frames[i, -1]) for i in np.flatnonzero(same_task))
     # suction switches on once and off once per pick-and-place, and is off at the end

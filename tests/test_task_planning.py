@@ -231,6 +231,38 @@ def test_a_later_cycle_starts_from_the_weights_the_cycle_before_ends_with(monkey
     assert [cycle for cycle, _ in started] == [2] and started[0][1][1].steps == [29]
 
 
+def test_pixel_tokens_from_a_later_cycle_join_a_trained_decoder_without_changing_its_choices(monkeypatch, small_lm):
+    from hip_lite.core.training import TrainLog, TrainResult
+    cfg = replace(tp.classifier_config("paint-block", "ci"), readout="decoder", cycles=2, pixel_tokens=True,
+                  pixel_tokens_from=2)
+    started, trained = [], {}
+
+    def train_resumable(name, identity, code, model, make_loss, steps, *args, warm_start=None, **kwargs):
+        cycle = identity.get("cycles", 1)
+        warm = warm_start()                            # a later cycle's start trains the cycles before it
+        started.append((cycle, identity.get("pixel_tokens", False)))
+        if warm is not None:
+            model.load_state_dict(warm[0])
+        else:                                          # cycle 1 "trains": its weights move off their start
+            torch.manual_seed(1)
+            for n, p in model.named_parameters():
+                if p.requires_grad:
+                    p.data.add_(0.1 * torch.randn_like(p))
+        trained[cycle] = model
+        return TrainResult(model, TrainLog([steps - 1], [0.0], [60.0 * cycle]), True)
+    monkeypatch.setattr(tp, "train_resumable", train_resumable)
+    tp.train_classifier(cfg, small_lm)
+    assert started == [(1, False), (2, True)]      # cycle 1 is the plain decoder
+    plain, with_pixels = trained[1], trained[2]
+    assert plain.pixels is None and with_pixels.pixels is not None
+    images = torch.randint(0, 255, (3, 48, 64, 3), dtype=torch.uint8)
+    text = tp.TextFeatures(small_lm)
+    goal, cand = torch.randn(3, text.goal_dim), torch.randn(3, 4, text.candidate_dim)
+    with torch.no_grad():     # the pixel branch starts at zero: cycle 2 begins with cycle 1's scores
+        assert torch.allclose(plain(images, goal, cand), with_pixels(images, goal, cand), atol=1e-6)
+    assert tp._cycles_before(replace(cfg, cycles=3)).pixel_tokens          # cycle 2 already had them
+
+
 def test_the_calibrated_f_phi_reads_the_refit_heads_extra_tasks(monkeypatch):
     monkeypatch.setenv("HIP_LITE_SCENE", "calibrated")
     extra = tp.classifier_config("paint-block", "full").extra_tasks

@@ -67,6 +67,10 @@ RUNGS = (
     Rung("four f_phi cycles", "calibrated", "f_phi trains two more cycles of 3,000 steps, each from the last one's weights "
                                             "(its loss still fell: 0.84 after the second, 0.46 after the third)",
          env="object-arrange", task_level=True),
+    Rung("pixel tokens", "calibrated", "f_phi trains a fifth cycle with its image tokens also reading the pixels through "
+                                       "convolutions trained with it, started at zero (the dirty target shows only as a few "
+                                       "yellow pixels)",
+         env="object-arrange", task_level=True),
 )
 # what a task-level rung keeps of the rung before it
 PLAN_FIELDS = ("plan_success", "outcomes", "pick_error_cm", "place_error_cm", "seconds_per_plan", "cases",

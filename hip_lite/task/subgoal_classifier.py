@@ -26,7 +26,7 @@ from hip_lite.core.training import TrainLog, TrainResult, train_resumable
 from hip_lite.core.weights import fingerprint
 from hip_lite.envs import EXTRA_SEED, domain_settings, extra_seen_tasks
 from hip_lite.envs.base import words
-from hip_lite.envs.datasets import OracleDataset, load_dataset, valid_next_steps
+from hip_lite.envs.datasets import OracleDataset, load_dataset, task_starts, valid_next_steps
 from hip_lite.task import scene_targets
 from hip_lite.task.language import LanguageModel
 from hip_lite.task.proposer import LMProposer
@@ -58,12 +58,14 @@ class ClassifierConfig:
                                 # trained with it (`CandidateDecoder`), beside the frozen frame encoder's
     cycles: int = 1           # how many runs of `steps` it trains, each after the first starting from the last one's
                               # weights with a fresh optimiser, warm-up and cosine decay
+    pixel_tokens_from: int = 1  # with pixel_tokens: the first cycle that has them; the cycles before train without
+                                # (so a trained f_phi takes them on, its pixel convolutions starting at zero)
 
 
 # Fields added after the first f_phi releases: left out of the identity at these values, so that
 # those releases (paint-block, kitchen-tasks) still load.
 _LATER_FIELDS = {"readout": "mlp", "mirror": False, "goal_context": True, "extra_tasks": 0, "aux_weight": 0.0,
-                 "pixel_tokens": False, "cycles": 1}
+                 "pixel_tokens": False, "cycles": 1, "pixel_tokens_from": 1}
 
 
 # The calibrated f_phi's steps with its scene targets. Paint-block's continues from its legacy release; their loss
@@ -74,7 +76,10 @@ SCENE_TARGET_STEPS = {"paint-block": 5000, "object-arrange": 3000}
 # Object-arrange's loss was still falling at the end of those 3,000 steps (2.2 at 1,000, 1.6 at 3,000): more cycles
 # of as many steps from their weights (`ClassifierConfig.cycles`) train on without retraining the first (loss 0.84
 # after the second, 0.46 after the third, 0.30 after the fourth).
-SCENE_TARGET_CYCLES = {"object-arrange": 4}
+SCENE_TARGET_CYCLES = {"object-arrange": 5}
+# From its fifth cycle object-arrange's f_phi also reads the pixels (`pixel_tokens`): the frozen frame encoder's
+# tokens were trained to redraw frames, and the dirty target shows only as a few yellow pixels.
+PIXEL_TOKENS_FROM = {"object-arrange": 5}
 
 
 def classifier_config(env: str, scale: str, train_tasks: int | None = None) -> ClassifierConfig:
@@ -85,8 +90,11 @@ def classifier_config(env: str, scale: str, train_tasks: int | None = None) -> C
         full = replace(full, extra_tasks=extra_seen_tasks(env))
     if calibrated(env) and env in scene_targets.TARGETS:   # and what the scene shows, learned beside the choice
         full = replace(full, aux_weight=1.0, steps=SCENE_TARGET_STEPS[env], cycles=SCENE_TARGET_CYCLES.get(env, 1))
+        if env in PIXEL_TOKENS_FROM:
+            full = replace(full, pixel_tokens=True, pixel_tokens_from=PIXEL_TOKENS_FROM[env])
     cfg = full if get_scale(scale).name == "full" else replace(full, train_tasks=get_scale(scale).train_tasks,
-                                                                 steps=100, batch_size=32, extra_tasks=0, cycles=1)
+                                                                 steps=100, batch_size=32, extra_tasks=0, cycles=1,
+                                                                 pixel_tokens_from=1)
     return cfg if train_tasks is None else replace(cfg, train_tasks=train_tasks)
 
 
@@ -160,6 +168,9 @@ class CandidateDecoder(nn.Module):
         self.frames = frame_encoder.requires_grad_(False)       # (3, 48, 64) -> (channels, 12, 16)
         self.tokens = nn.Conv2d(channels + 2, dim, 1)            # + 2 coordinate channels: where each token is
         self.pixels = grounding.pixel_keys(5, 64, dim, context=2) if cfg.pixel_tokens else None   # RGB + (y, x)
+        if self.pixels is not None:      # a branch that starts at zero leaves the tokens, and a warm start, as they were
+            nn.init.zeros_(self.pixels[-1].weight)
+            nn.init.zeros_(self.pixels[-1].bias)
         self.query = nn.Linear(goal_dim + candidate_dim, dim)
         self.layers = nn.ModuleList(nn.TransformerDecoderLayer(dim, heads, 2 * dim, dropout=0.0, batch_first=True,
                                                                norm_first=True) for _ in range(layers))
@@ -307,9 +318,17 @@ def train_classifier(cfg: ClassifierConfig, lm: LanguageModel, minutes: float | 
     identity = _identity(cfg, model, lm)
     warm_start = MODEL.warm_start(identity, cfg.env)
     if cfg.cycles > 1:
-        warm_start = _after_cycle(warm_start, replace(cfg, cycles=cfg.cycles - 1), lm, minutes, workers, cache)
+        warm_start = _after_cycle(warm_start, _cycles_before(cfg), lm, minutes, workers, cache)
     return train_resumable("subgoal_classifier", identity, CODE_VERSION, model, make_loss, cfg.steps, cfg.lr,
                            cfg.weight_decay, cfg.seed, minutes, cache, warm_start=_with_initial(model, warm_start))
+
+
+def _cycles_before(cfg: ClassifierConfig) -> ClassifierConfig:
+    """The config of the cycles before cfg's last: one cycle fewer, without pixel tokens before their first cycle."""
+    before = replace(cfg, cycles=cfg.cycles - 1)
+    if cfg.pixel_tokens and before.cycles < cfg.pixel_tokens_from:
+        before = replace(before, pixel_tokens=False, pixel_tokens_from=1)
+    return before
 
 
 def _after_cycle(released, before: ClassifierConfig, lm: LanguageModel, minutes, workers, cache):
@@ -401,7 +420,8 @@ def evaluate_selection(model: nn.Module, text: TextFeatures, proposer: LMPropose
     proposals, as HiP runs (accuracy_lm; a row whose correct subgoal was not proposed counts as
     wrong); each also counting a choice right when the oracle accepts it as a valid next step
     (`accuracy_valid`, `accuracy_lm_valid`: another order of the plan, such as painting gray before green;
-    `datasets.valid_next_steps`); plus the LM's coverage and malformed-sample rate, and the first few
+    `datasets.valid_next_steps`), the latter also on each task's first row alone (`first_rows_lm_valid`: the
+    choice a closed loop's first plan carries out); plus the LM's coverage and malformed-sample rate, and the first few
     failures (choices that are not a valid next step)."""
     proposer.samples = proposer.malformed = 0
     covered, chosen_lm = [], []
@@ -417,11 +437,13 @@ def evaluate_selection(model: nn.Module, text: TextFeatures, proposer: LMPropose
     differ = np.array([a != b for a, b in zip(chosen, chosen_lm)])
     to_check = [w if d else truth for w, d, truth in zip(chosen_lm, differ, data.subgoals)]
     valid_lm = np.where(differ, valid_next_steps(data, to_check), valid)
+    first = task_starts(data.task_index)
     failures = [{"row": i, "chose": chosen_lm[i], "correct": data.subgoals[i]}
                 for i in np.flatnonzero(~valid_lm)[:max_failures]]
     return {"accuracy": float(np.mean([w == t for w, t in zip(chosen, data.subgoals)])),
             "accuracy_lm": float(hits.mean()), "accuracy_valid": float(valid.mean()),
             "accuracy_lm_valid": float(valid_lm.mean()), "other_order_lm": int((valid_lm & ~hits).sum()),
+            "first_rows_lm_valid": float(valid_lm[first].mean()), "first_rows": int(first.sum()),
             "coverage": float(np.mean(covered)), "malformed_rate": proposer.malformed / max(proposer.samples, 1),
             "rows": len(data), "failures": failures, "errors": int((~valid_lm).sum())}
 

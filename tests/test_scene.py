@@ -182,3 +182,36 @@ def test_a_rung_takes_more_seeds_of_its_closed_loop(tmp_path, monkeypatch):
     assert row["loop"]["hip"]["completion_after"] == {"first plan": [70, 100], "after a failed plan": [3, 19]}
     with pytest.raises(ValueError, match="not measured yet"):
         ladder.with_seeds("paint-block", "point maps", [1])
+
+
+def test_plan_success_splits_by_what_each_subgoal_moves_and_a_rung_takes_the_split_only_from_its_own_models(
+        tmp_path, monkeypatch):
+    from types import SimpleNamespace
+
+    from hip_lite.core import figures
+    from hip_lite.envs import object_catalogue as cat
+    from hip_lite.report import ladder
+    from hip_lite.visual import plan_evaluation as pe
+
+    subgoals = ["place flower pot in brown box", "place tray in blue box", "place flower pot in blue box"]
+    by = pe.success_by_subject("object-arrange", subgoals, ["no grasp", "done", "done"])
+    assert by == {"flower pot": [1, 2], "tray": [1, 1]}
+    assert pe.success_by_subject("paint-block", ["place red block on blue block"], ["misplaced"]) == {"red": [0, 1]}
+    heights = pe.success_by_height(by)
+    tall = next(b for b in heights if b.startswith(">="))
+    flat = next(b for b in heights if b.startswith("<"))
+    assert 200 * cat.half_extents("tray")[2] < pe.HEIGHT_EDGES_CM[0] <= 200 * cat.half_extents("flower pot")[2]
+    assert heights[flat] == [1, 1] and sum(d for d, _ in heights.values()) == 2 and sum(n for _, n in heights.values()) == 3
+
+    monkeypatch.setattr(figures, "figures_dir", lambda scale: tmp_path)
+    ladder.record("object-arrange", {"name": "own statistics", "change": "-", "plan_success": 2 / 3, "cases": 3,
+                                     "seeds": [0], "loop_tasks": 50, "loop": {}})
+    planned = lambda outcomes: {"cases": [SimpleNamespace(subgoal=s) for s in subgoals], "outcomes": np.array(outcomes)}
+    monkeypatch.setattr(ladder, "_released_plans", lambda env, n: planned(["done", "done", "done"]))
+    with pytest.raises(RuntimeError, match="not the models"):
+        ladder.with_success_by_subject("object-arrange", "own statistics")
+    monkeypatch.setattr(ladder, "_released_plans", lambda env, n: planned(["no grasp", "done", "done"]))
+    row = ladder.with_success_by_subject("object-arrange", "own statistics")
+    assert row["success_by_subject"] == by and row["plan_success"] == 2 / 3
+    lines = ladder.success_by_subject_lines("object-arrange", [row])
+    assert "by height" in lines[1] and "flower pot 1/2" in lines[2]

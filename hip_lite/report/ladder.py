@@ -4,7 +4,8 @@ Every rung adds one change to the rung before and is measured the same way:
 - plan success on notebook 03's 100 unseen subgoals (one plan each, 25 DDIM steps, omega 4 / omega' 1,
   executed through the inverse dynamics from the state the oracle reaches), with what the failed plans did,
   and (`given_oracle_maps`) with the pick and place maps pointing where the oracle picks and places, on its
-  cell or spread over the cells around the point: what a perfect head would give;
+  cell or spread over the cells around the point: what a perfect head would give; and the same plans' success
+  by what each subgoal moves (`success_by_subject`; `--by-subject` adds it to a rung measured without it);
 - the closed loop on unseen tasks: success and progress of `hip` and `hip-oracle-subgoals`, and how
   often a plan completes its subgoal as a task's first plan, after a completed one and after a failed one;
 - what its models cost to train (the minutes of training, wall time, in their released weights' records).
@@ -74,7 +75,7 @@ RUNGS = (
 )
 # what a task-level rung keeps of the rung before it
 PLAN_FIELDS = ("plan_success", "outcomes", "pick_error_cm", "place_error_cm", "seconds_per_plan", "cases",
-               "given_oracle_maps")
+               "given_oracle_maps", "success_by_subject")
 
 
 def rungs_of(env: str) -> list[Rung]:
@@ -90,8 +91,9 @@ def rung(name: str) -> Rung:
     raise ValueError(f"unknown rung {name!r}; rungs: {', '.join(r.name for r in RUNGS)}")
 
 
-def plan_success(env: str, n_cases: int = 100, seed: int = 0) -> dict:
-    """Notebook 03's measure: plan success and failure outcomes of the released planner on its unseen subgoals."""
+def _released_plans(env: str, n_cases: int = 100, seed: int = 0) -> dict:
+    """Notebook 03's `n_cases` unseen subgoals (of 50 tasks), the released planner's plans for them (one each)
+    and what executing each did (`follow_plans`), with the planner, p_psi and the sampling time per plan."""
     # lazy: importing the video model flushes denormal floats (visual.noise_model); reading the ladder must not
     from hip_lite.action import inverse_dynamics as inverse_dynamics_model
     from hip_lite.task import language
@@ -103,7 +105,23 @@ def plan_success(env: str, n_cases: int = 100, seed: int = 0) -> dict:
     planner = VideoPlanner.released(env, language.load_released())
     inverse_dynamics = inverse_dynamics_model.load_released(env, "resnet")
     plans, seconds = pe.plan_cases(planner, chosen, seed=seed)
-    outcomes = pe.outcome_fractions(pe.follow_plans(env, chosen, plans, inverse_dynamics))
+    return {"cases": chosen, "planner": planner, "inverse_dynamics": inverse_dynamics, "plans": plans,
+            "seconds": seconds, "outcomes": pe.follow_plans(env, chosen, plans, inverse_dynamics)}
+
+
+def _by_subject(env: str, planned: dict) -> dict:
+    from hip_lite.visual import plan_evaluation as pe
+    return pe.success_by_subject(env, [c.subgoal for c in planned["cases"]], planned["outcomes"])
+
+
+def plan_success(env: str, n_cases: int = 100, seed: int = 0) -> dict:
+    """Notebook 03's measure: plan success and failure outcomes of the released planner on its unseen subgoals,
+    also by what each subgoal moves (`success_by_subject`)."""
+    from hip_lite.visual import plan_evaluation as pe
+
+    planned = _released_plans(env, n_cases, seed)
+    chosen, planner, inverse_dynamics, plans = (planned[k] for k in ("cases", "planner", "inverse_dynamics", "plans"))
+    outcomes = pe.outcome_fractions(planned["outcomes"])
     grasp = pe.grasp_errors(env, chosen, plans, inverse_dynamics, seed)
     given = {}
     for name, bilinear in (("cells", False), ("bilinear", True)):     # the maps' share of the failures
@@ -111,8 +129,8 @@ def plan_success(env: str, n_cases: int = 100, seed: int = 0) -> dict:
                                            seed=seed)
         given[name] = pe.outcome_fractions(pe.follow_plans(env, chosen, oracle_plans, inverse_dynamics))["done"]
     return {"plan_success": outcomes["done"], "outcomes": outcomes, "pick_error_cm": grasp["pick_cm"],
-            "place_error_cm": grasp["place_cm"], "seconds_per_plan": seconds, "cases": len(chosen),
-            "given_oracle_maps": given}
+            "place_error_cm": grasp["place_cm"], "seconds_per_plan": planned["seconds"], "cases": len(chosen),
+            "given_oracle_maps": given, "success_by_subject": _by_subject(env, planned)}
 
 
 def closed_loop(env: str, tasks: int, seeds, workers: int = 1, planners=LOOP_PLANNERS) -> dict:
@@ -142,7 +160,7 @@ def measure(env: str, name: str, loop_tasks: int = 50, seeds=(0,), workers: int 
     began = time.time()
     if r.task_level:
         before = rung_before(env, name)
-        row = {**{k: before[k] for k in PLAN_FIELDS}, "carried_from": before["name"],
+        row = {**{k: before[k] for k in PLAN_FIELDS if k in before}, "carried_from": before["name"],
                "loop": {**before["loop"], **closed_loop(env, before["loop_tasks"], before["seeds"], workers, ("hip",))},
                "loop_tasks": before["loop_tasks"], "seeds": before["seeds"]}
     else:
@@ -273,6 +291,36 @@ def with_retry_probe(env: str, name: str, tasks: int = 50, seed: int = 0) -> dic
     return {**row, "retry_probe": {**probe, "tasks": tasks, "seed": seed, "seconds": round(time.time() - began, 1)}}
 
 
+def with_success_by_subject(env: str, name: str) -> dict:
+    """Committed rung `name` with its plan success split by what each subgoal moves (`success_by_subject`), for
+    a rung measured before the split was: its plans drawn again (the same seeds give the same plans). Raises
+    RuntimeError if they do not reach the committed plan success: the released models are not the rung's."""
+    row = committed_rung(env, name)
+    planned = _released_plans(env, row["cases"])
+    again = float(np.mean(planned["outcomes"] == "done"))
+    if not np.isclose(again, row["plan_success"]):
+        raise RuntimeError(f"the released models plan {again:.2f} of rung {name!r}'s {row['cases']} subgoals, not its "
+                           f"{row['plan_success']:.2f}: they are not the models it was measured with")
+    return {**row, "success_by_subject": _by_subject(env, planned)}
+
+
+def success_by_subject_lines(env: str, rows: list[dict], worst: int = 6) -> list[str]:
+    """Plan success by what a subgoal moves on each of `env`'s rungs that split it: the `worst` subjects with two
+    plans or more, and on object-arrange by the object's height (`success_by_height`)."""
+    from hip_lite.visual import plan_evaluation as pe
+    lines = []
+    for row in rows:
+        by = row.get("success_by_subject")
+        if by is None or row.get("carried_from"):     # a task-level rung's plans are the rung before's
+            continue
+        lines.append(f"  rung '{row['name']}', {row['cases']} unseen subgoals, plan success by what the subgoal moves:")
+        if env == "object-arrange":
+            lines.append("    by height: " + "; ".join(f"{b} {d}/{n}" for b, (d, n) in pe.success_by_height(by).items()))
+        weakest = sorted((kv for kv in by.items() if kv[1][1] >= 2), key=lambda kv: (kv[1][0] / kv[1][1], -kv[1][1]))
+        lines.append("    weakest: " + "; ".join(f"{k} {d}/{n}" for k, (d, n) in weakest[:worst]))
+    return lines
+
+
 def with_seeds(env: str, name: str, seeds, workers: int = 1) -> dict:
     """Committed rung `name` with its closed loop run on `seeds` as well (those it lacks): plan success as it
     was, each planner's success and progress per seed, `completion_after` summed. The released models must
@@ -300,11 +348,17 @@ def main(argv=None) -> None:
                         help="run the committed rung's closed loop on --seeds it lacks; its plan success stays")
     parser.add_argument("--retry-probe", action="store_true",
                         help="probe the committed rung's failed plans with oracle subgoals (--tasks, first of --seeds)")
+    parser.add_argument("--by-subject", action="store_true",
+                        help="split the committed rung's plan success by what each subgoal moves (plans again)")
     argv = sys.argv[1:] if argv is None else argv
     args = parser.parse_args(argv)
     scene = rung(args.rung).scene
     if active_scene() != scene:    # the scene is read at import: measure in a process built with it
         sys.exit(run_in_scene(scene, "hip_lite.report.ladder", argv))
+    if args.by_subject:
+        record(args.env, with_success_by_subject(args.env, args.rung))
+        print("\n".join(success_by_subject_lines(args.env, [committed_rung(args.env, args.rung)])))
+        return
     if args.retry_probe:
         row = with_retry_probe(args.env, args.rung, args.tasks, args.seeds[0])
         record(args.env, row)

@@ -93,6 +93,42 @@ def outcome_fractions(outcomes: np.ndarray) -> dict:
     return {name: float(np.mean(outcomes == name)) for name in OUTCOMES}
 
 
+def subject_of(env_name: str, subgoal: str) -> str:
+    """What a subgoal moves or works: the object (object-arrange), the block's colour (paint-block) or the
+    subtask (kitchen-tasks)."""
+    parsed = get_domain(env_name).parse_subgoal(subgoal)
+    return parsed if isinstance(parsed, str) else parsed[0]
+
+
+def success_by_subject(env_name: str, subgoals: list[str], outcomes) -> dict[str, list[int]]:
+    """{what a subgoal moves (`subject_of`): [plans done, plans]}, most plans first: which objects a domain's
+    plans fail on (object-arrange's tallest objects, for one)."""
+    counts: dict[str, list[int]] = {}
+    for subgoal, outcome in zip(subgoals, outcomes):
+        done_plans = counts.setdefault(subject_of(env_name, subgoal), [0, 0])
+        done_plans[0] += outcome == "done"
+        done_plans[1] += 1
+    return dict(sorted(counts.items(), key=lambda kv: (-kv[1][1], kv[0])))
+
+
+# object-arrange's objects by height (cm, at the active scene's scale): flat, middling, tall, tallest
+HEIGHT_EDGES_CM = (4.0, 5.5, 6.5)
+
+
+def success_by_height(by_object: dict[str, list[int]]) -> dict[str, list[int]]:
+    """Object-arrange's `success_by_subject` summed over objects of similar height: {"<4.0 cm": [done,
+    plans], "4.0-5.5 cm": ..., ">=6.5 cm": [done, plans]}."""
+    from hip_lite.envs.object_catalogue import half_extents    # object-arrange's alone
+    edges = (0.0, *HEIGHT_EDGES_CM, np.inf)
+    names = [f"<{edges[1]} cm", *(f"{lo}-{hi} cm" for lo, hi in zip(edges[1:-2], edges[2:-1])), f">={edges[-2]} cm"]
+    bins = {name: [0, 0] for name in names}
+    for obj, (done, plans) in by_object.items():
+        name = names[int(np.searchsorted(edges, 200 * half_extents(obj)[2], side="right")) - 1]
+        bins[name][0] += done
+        bins[name][1] += plans
+    return bins
+
+
 def _first_held(env, actions: np.ndarray):
     """Execute `actions`; the first (body, link) the suction held, or None."""
     held = None

@@ -202,10 +202,12 @@ def test_plan_success_splits_by_what_each_subgoal_moves_and_a_rung_takes_the_spl
     flat = next(b for b in heights if b.startswith("<"))
     assert 200 * cat.half_extents("tray")[2] < pe.HEIGHT_EDGES_CM[0] <= 200 * cat.half_extents("flower pot")[2]
     assert heights[flat] == [1, 1] and sum(d for d, _ in heights.values()) == 2 and sum(n for _, n in heights.values()) == 3
+    # heights are those of the scene a result was measured in, whichever scene this process builds
+    assert pe.success_by_height(by, "calibrated")[tall] == [1, 2] and pe.success_by_height(by, "legacy")[tall] == [0, 0]
 
     monkeypatch.setattr(figures, "figures_dir", lambda scale: tmp_path)
-    ladder.record("object-arrange", {"name": "own statistics", "change": "-", "plan_success": 2 / 3, "cases": 3,
-                                     "seeds": [0], "loop_tasks": 50, "loop": {}})
+    ladder.record("object-arrange", {"name": "own statistics", "scene": "calibrated", "change": "-", "plan_success": 2 / 3,
+                                     "cases": 3, "seeds": [0], "loop_tasks": 50, "loop": {}})
     planned = lambda outcomes: {"cases": [SimpleNamespace(subgoal=s) for s in subgoals], "outcomes": np.array(outcomes)}
     monkeypatch.setattr(ladder, "_released_plans", lambda env, n: planned(["done", "done", "done"]))
     with pytest.raises(RuntimeError, match="not the models"):
@@ -214,4 +216,4 @@ def test_plan_success_splits_by_what_each_subgoal_moves_and_a_rung_takes_the_spl
     row = ladder.with_success_by_subject("object-arrange", "own statistics")
     assert row["success_by_subject"] == by and row["plan_success"] == 2 / 3
     lines = ladder.success_by_subject_lines("object-arrange", [row])
-    assert "by height" in lines[1] and "flower pot 1/2" in lines[2]
+    assert f"{tall} 1/2" in lines[1] and "flower pot 1/2" in lines[2]

@@ -315,7 +315,8 @@ def success_by_subject_lines(env: str, rows: list[dict], worst: int = 6) -> list
             continue
         lines.append(f"  rung '{row['name']}', {row['cases']} unseen subgoals, plan success by what the subgoal moves:")
         if env == "object-arrange":
-            lines.append("    by height: " + "; ".join(f"{b} {d}/{n}" for b, (d, n) in pe.success_by_height(by).items()))
+            heights = pe.success_by_height(by, row.get("scene"))     # the objects' sizes in the rung's scene
+            lines.append("    by height: " + "; ".join(f"{b} {d}/{n}" for b, (d, n) in heights.items()))
         weakest = sorted((kv for kv in by.items() if kv[1][1] >= 2), key=lambda kv: (kv[1][0] / kv[1][1], -kv[1][1]))
         lines.append("    weakest: " + "; ".join(f"{k} {d}/{n}" for k, (d, n) in weakest[:worst]))
     return lines

@@ -115,15 +115,17 @@ def success_by_subject(env_name: str, subgoals: list[str], outcomes) -> dict[str
 HEIGHT_EDGES_CM = (4.0, 5.5, 6.5)
 
 
-def success_by_height(by_object: dict[str, list[int]]) -> dict[str, list[int]]:
-    """Object-arrange's `success_by_subject` summed over objects of similar height: {"<4.0 cm": [done,
-    plans], "4.0-5.5 cm": ..., ">=6.5 cm": [done, plans]}."""
-    from hip_lite.envs.object_catalogue import half_extents    # object-arrange's alone
+def success_by_height(by_object: dict[str, list[int]], scene: str | None = None) -> dict[str, list[int]]:
+    """Object-arrange's `success_by_subject` summed over objects of similar height in `scene` (default: this
+    process's): {"<4.0 cm": [done, plans], "4.0-5.5 cm": ..., ">=6.5 cm": [done, plans]}."""
+    from hip_lite.core.scene import OBJECT_SCALE
+    from hip_lite.envs.object_catalogue import SCALE, half_extents    # object-arrange's alone
+    rescale = 1.0 if scene is None else OBJECT_SCALE[scene] / SCALE   # this process builds its objects at SCALE
     edges = (0.0, *HEIGHT_EDGES_CM, np.inf)
     names = [f"<{edges[1]} cm", *(f"{lo}-{hi} cm" for lo, hi in zip(edges[1:-2], edges[2:-1])), f">={edges[-2]} cm"]
     bins = {name: [0, 0] for name in names}
     for obj, (done, plans) in by_object.items():
-        name = names[int(np.searchsorted(edges, 200 * half_extents(obj)[2], side="right")) - 1]
+        name = names[int(np.searchsorted(edges, 200 * rescale * half_extents(obj)[2], side="right")) - 1]
         bins[name][0] += done
         bins[name][1] += plans
     return bins

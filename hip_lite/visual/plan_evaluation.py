@@ -111,7 +111,7 @@ def success_by_subject(env_name: str, subgoals: list[str], outcomes) -> dict[str
     return dict(sorted(counts.items(), key=lambda kv: (-kv[1][1], kv[0])))
 
 
-# object-arrange's objects by height (cm, at the active scene's scale): flat, middling, tall, tallest
+# object-arrange's objects by height (cm, in the scene a result was measured in): flat, middling, tall, tallest
 HEIGHT_EDGES_CM = (4.0, 5.5, 6.5)
 
 

@@ -1,8 +1,9 @@
 import numpy as np
 
 from hip_lite.core.cache import ArtifactCache
-from hip_lite.envs.datasets import CODE, load_dataset, task_starts
+from hip_lite.envs.datasets import CODE, load_dataset
 from hip_lite.envs.robot import actions_from_states
+from hip_lite.task.subgoal_classifier import task_starts
 
 
 def test_oracle_dataset_views_and_labels(tmp_path, paint_block):

@@ -96,13 +96,6 @@ def _oracle_clips(job: tuple[DatasetConfig, list]) -> list[tuple[int, str, list]
     return out
 
 
-def task_starts(task_index: np.ndarray) -> np.ndarray:
-    """Per row, whether it is its task's first (rows of one task are consecutive): the scene a closed loop's
-    first plan starts from."""
-    task_index = np.asarray(task_index)
-    return np.r_[len(task_index) > 0, task_index[1:] != task_index[:-1]][:len(task_index)]
-
-
 def valid_next_steps(data: OracleDataset, chosen: list[str]) -> np.ndarray:
     """Per row, whether the oracle accepts `chosen[row]` as a valid next step in the row's scene
     (`oracle.accepts_next`): the row's own subgoal, or another that the oracle can do first and still

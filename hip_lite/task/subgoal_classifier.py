@@ -26,7 +26,7 @@ from hip_lite.core.training import TrainLog, TrainResult, train_resumable
 from hip_lite.core.weights import fingerprint
 from hip_lite.envs import EXTRA_SEED, domain_settings, extra_seen_tasks
 from hip_lite.envs.base import words
-from hip_lite.envs.datasets import OracleDataset, load_dataset, task_starts, valid_next_steps
+from hip_lite.envs.datasets import OracleDataset, load_dataset, valid_next_steps
 from hip_lite.task import scene_targets
 from hip_lite.task.candidate_decoder import CandidateDecoder
 from hip_lite.task.language import LanguageModel
@@ -343,6 +343,13 @@ def goal_order_accuracy(train: OracleDataset, test: OracleDataset) -> float:
     chosen = [max(range(len(cands)), key=lambda j: counts[goal_pattern(goal, cands[j])])
               for goal, cands in zip(test.goals, test.candidates)]
     return float(np.mean(np.array(chosen) == test.labels))
+
+
+def task_starts(task_index) -> np.ndarray:
+    """Per dataset row, whether it is its task's first (a task's rows are consecutive): the scene a closed
+    loop's first plan starts from. (Here, not in `envs.datasets`, whose source is every dataset's cache key.)"""
+    task_index = np.asarray(task_index)
+    return np.r_[True, task_index[1:] != task_index[:-1]][:len(task_index)]
 
 
 def evaluate_selection(model: nn.Module, text: TextFeatures, proposer: LMProposer, data: OracleDataset,

@@ -263,6 +263,32 @@ def test_pixel_tokens_from_a_later_cycle_join_a_trained_decoder_without_changing
     assert tp._cycles_before(replace(cfg, cycles=3)).pixel_tokens          # cycle 2 already had them
 
 
+def test_a_grown_cycle_reads_more_tasks_while_the_cycles_before_it_stay_as_released(monkeypatch, small_lm):
+    from hip_lite.core.training import TrainLog, TrainResult
+    cfg = replace(tp.classifier_config("paint-block", "ci"), cycles=3, extra_tasks=2, grown_tasks=5, grown_from=3)
+    loaded, cycles = [], []
+
+    class Loaded(Exception):
+        pass
+
+    def classify_tensors(data, text):
+        raise Loaded               # every set of the cycle's data is chosen by now
+
+    def train_resumable(name, identity, code, model, make_loss, steps, *args, warm_start=None, **kwargs):
+        warm_start()               # trains the cycles before this one first
+        loaded.clear()
+        with pytest.raises(Loaded):
+            make_loss(None)
+        cycles.append((identity.get("cycles", 1), identity.get("grown_tasks", 0), list(loaded)))
+        return TrainResult(model, TrainLog([steps - 1], [0.0], [60.0]), True)
+    monkeypatch.setattr(tp, "load_dataset", lambda env, n, seed=0, **kwargs: loaded.append((n, seed)))
+    monkeypatch.setattr(tp, "classify_tensors", classify_tensors)
+    monkeypatch.setattr(tp, "train_resumable", train_resumable)
+    tp.train_classifier(cfg, small_lm)
+    n, extra = cfg.train_tasks, tp.EXTRA_SEED
+    assert cycles == [(1, 0, [(n, 0), (2, extra)]), (2, 0, [(n, 0), (2, extra)]), (3, 5, [(n, 0), (5, extra)])]
+
+
 def test_the_calibrated_f_phi_reads_the_refit_heads_extra_tasks(monkeypatch):
     monkeypatch.setenv("HIP_LITE_SCENE", "calibrated")
     extra = tp.classifier_config("paint-block", "full").extra_tasks

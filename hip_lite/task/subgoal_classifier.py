@@ -61,12 +61,17 @@ class ClassifierConfig:
                               # weights with a fresh optimiser, warm-up and cosine decay
     pixel_tokens_from: int = 1  # with pixel_tokens: the first cycle that has them; the cycles before train without
                                 # (so a trained f_phi takes them on, its pixel convolutions starting at zero)
+    grown_tasks: int = 0      # > 0: the cycles from `grown_from` on read this many extra seen tasks instead of
+    grown_from: int = 1       # `extra_tasks` (a trained f_phi continues on D_classify grown to the paper's size)
 
 
 # Fields added after the first f_phi releases: left out of the identity at these values, so that
 # those releases (paint-block, kitchen-tasks) still load.
 _LATER_FIELDS = {"readout": "mlp", "mirror": False, "goal_context": True, "extra_tasks": 0, "aux_weight": 0.0,
-                 "pixel_tokens": False, "cycles": 1, "pixel_tokens_from": 1}
+                 "pixel_tokens": False, "cycles": 1, "pixel_tokens_from": 1, "grown_tasks": 0, "grown_from": 1}
+# Options a later cycle takes on: the field naming its first cycle, and the values the cycles before it have.
+_FROM_CYCLE = {"pixel_tokens_from": {"pixel_tokens": False, "pixel_tokens_from": 1},
+               "grown_from": {"grown_tasks": 0, "grown_from": 1}}
 
 
 # The calibrated f_phi's steps with its scene targets. Paint-block's continues from its legacy release; their loss
@@ -95,7 +100,7 @@ def classifier_config(env: str, scale: str, train_tasks: int | None = None) -> C
             full = replace(full, pixel_tokens=True, pixel_tokens_from=PIXEL_TOKENS_FROM[env])
     cfg = full if get_scale(scale).name == "full" else replace(full, train_tasks=get_scale(scale).train_tasks,
                                                                  steps=100, batch_size=32, extra_tasks=0, cycles=1,
-                                                                 pixel_tokens_from=1)
+                                                                 pixel_tokens_from=1, grown_tasks=0, grown_from=1)
     return cfg if train_tasks is None else replace(cfg, train_tasks=train_tasks)
 
 
@@ -229,7 +234,8 @@ def train_classifier(cfg: ClassifierConfig, lm: LanguageModel, minutes: float | 
     model = make_classifier(cfg, text.goal_dim, text.candidate_dim)
 
     def make_loss(_):
-        sets = [(cfg.train_tasks, cfg.seed)] + ([(cfg.extra_tasks, EXTRA_SEED)] if cfg.extra_tasks else [])
+        extra = cfg.grown_tasks if cfg.grown_tasks and cfg.cycles >= cfg.grown_from else cfg.extra_tasks
+        sets = [(cfg.train_tasks, cfg.seed)] + ([(extra, EXTRA_SEED)] if extra else [])
         datasets = [load_dataset(cfg.env, n, seed=seed, workers=workers, cache=cache) for n, seed in sets]
         columns = zip(*(classify_tensors(d, text) for d in datasets))
         images, goal, cand, labels = (torch.cat(column) for column in columns)
@@ -255,10 +261,12 @@ def train_classifier(cfg: ClassifierConfig, lm: LanguageModel, minutes: float | 
 
 
 def _cycles_before(cfg: ClassifierConfig) -> ClassifierConfig:
-    """The config of the cycles before cfg's last: one cycle fewer, without pixel tokens before their first cycle."""
+    """The config of the cycles before cfg's last: one cycle fewer, without the options that begin after them
+    (`_FROM_CYCLE`: pixel tokens, the grown D_classify)."""
     before = replace(cfg, cycles=cfg.cycles - 1)
-    if cfg.pixel_tokens and before.cycles < cfg.pixel_tokens_from:
-        before = replace(before, pixel_tokens=False, pixel_tokens_from=1)
+    for first_cycle, earlier in _FROM_CYCLE.items():
+        if before.cycles < getattr(cfg, first_cycle):
+            before = replace(before, **earlier)
     return before
 
 

@@ -350,3 +350,33 @@ def test_a_machine_without_the_training_cache_takes_the_released_autoencoder_and
     g = tc.train_trajectory_classifier(tc.trajectory_classifier_config("object-arrange", "full"), autoencoder)
     assert g.done and g.from_release
     assert all(torch.equal(a, b) for a, b in zip(run.model.state_dict().values(), autoencoder.state_dict().values()))
+
+
+def test_a_grown_d_video_joins_both_sets_and_standardises_them_together(monkeypatch):
+    cfg = replace(DiffusionConfig(env="object-arrange", train_tasks=2, grounding_heads=0), extra_tasks=3)
+    z = {2: torch.zeros(4, 2, 3, 3), 3: torch.full((6, 2, 3, 3), 5.0)}      # the extra set is unlike the first
+
+    def one_set(cfg, autoencoder, lm, n_tasks, seed, workers, cache):
+        assert seed == (cfg.seed if n_tasks == cfg.train_tasks else video_diffusion.EXTRA_SEED)
+        return dict(z=z[n_tasks], first=z[n_tasks][:, :1], mean=z[n_tasks].mean(), std=torch.ones(()),
+                    tokens=torch.ones(len(z[n_tasks]), 1), mask=torch.ones(len(z[n_tasks]), 1), cells=None, maps=None)
+    monkeypatch.setattr(video_diffusion, "_set_tensors", one_set)
+    d = video_diffusion.training_tensors(cfg, None, None)
+    assert len(d["z"]) == len(d["tokens"]) == 10 and d["cells"] is None
+    assert d["mean"].flatten().tolist() == [3.0, 3.0]                        # 6 of the 10 clips at 5
+    assert abs(float(d["z"].mean())) < 1e-6 and abs(float(d["z"].std()) - 1.0) < 0.05
+
+
+def test_a_grown_d_video_continues_the_furthest_run_without_it(monkeypatch, tmp_path):
+    from hip_lite.core.cache import ArtifactCache
+    from hip_lite.core.training import TrainLog
+    monkeypatch.setattr(video_diffusion, "identity", lambda cfg, autoencoder, lm: {"extra": cfg.extra_tasks})
+    cache, cfg = ArtifactCache(tmp_path), DiffusionConfig(env="object-arrange", extra_tasks=5)
+    assert video_diffusion._from_fewer_tasks(replace(cfg, extra_tasks=0), None, None, video_diffusion.MODEL, cache) is None
+    for name, steps in (("video_diffusion", 100), ("video_diffusion.checkpoint", 300)):
+        cache.save(name, {"extra": 0}, video_diffusion.CODE_VERSION,
+                   {"model": {"w": torch.full((1,), float(steps))}, "log": TrainLog([steps - 1], [0.0], [1.0])})
+    cache.save("video_diffusion.checkpoint", {"extra": 5}, video_diffusion.CODE_VERSION,   # not its parent
+               {"model": {"w": torch.zeros(1)}, "log": TrainLog([999], [0.0], [1.0])})
+    state, log = video_diffusion._from_fewer_tasks(cfg, None, None, video_diffusion.MODEL, cache)
+    assert log.steps_done == 300 and float(state["w"]) == 300.0

@@ -20,6 +20,7 @@ from hip_lite.core.scene import scene_tag
 from hip_lite.core.text import GOAL_TOKENS, TEXT_TOKENS, SubgoalTokens, TextEncoder
 from hip_lite.core.training import TrainLog, TrainResult, legacy_release, train_resumable
 from hip_lite.core.weights import WeightsError, load_if_released
+from hip_lite.envs import EXTRA_SEED
 from hip_lite.envs.datasets import load_dataset
 from hip_lite.visual.grounding import bilinear_targets, dataset_cells, dataset_points, pretrain
 from hip_lite.visual.noise_model import (CODE_VERSION, DiffusionConfig, VideoDiffusion,
@@ -34,20 +35,33 @@ def training_tensors(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm:
                      cache: ArtifactCache | None = None) -> dict:
     """D_video as the noise model trains on it: standardised latents `z` and first frames `first`, the
     subgoals' word states `tokens` and `mask`, the grounding labels `cells` (None without a grounding
-    head), and the standardisation `mean` and `std`."""
-    data = encode_video_dataset(autoencoder, cfg.env, cfg.train_tasks, cfg.seed, workers, cache)
-    standardise = lambda z: (z - data["mean"]) / data["std"]
+    head), and the standardisation `mean` and `std`; of `train_tasks` seen tasks and `extra_tasks` more."""
+    sets = [(cfg.train_tasks, cfg.seed)] + ([(cfg.extra_tasks, EXTRA_SEED)] if cfg.extra_tasks else [])
+    parts = [_set_tensors(cfg, autoencoder, lm, n, seed, workers, cache) for n, seed in sets]
+    joined = {k: None if parts[0][k] is None else torch.cat([part[k] for part in parts])
+              for k in parts[0] if k not in ("mean", "std")}
+    if len(parts) == 1:
+        mean, std = parts[0]["mean"], parts[0]["std"]
+    else:
+        mean, std = joined["z"].mean(dim=(0, 2, 3), keepdim=True), joined["z"].std(dim=(0, 2, 3), keepdim=True)
+    standardise = lambda z: (z - mean) / std
+    return {**joined, "mean": mean, "std": std, "z": standardise(joined["z"]), "first": standardise(joined["first"])}
+
+
+def _set_tensors(cfg: DiffusionConfig, autoencoder, lm, n_tasks: int, seed: int, workers: int, cache) -> dict:
+    """One oracle dataset's latents, word states and grounding labels, not yet standardised."""
+    data = encode_video_dataset(autoencoder, cfg.env, n_tasks, seed, workers, cache)
     if cfg.condition == "goal":   # UniPi's video model: each clip's whole goal, not its subgoal
-        goals = load_dataset(cfg.env, cfg.train_tasks, seed=cfg.seed, workers=workers, cache=cache).goals
+        goals = load_dataset(cfg.env, n_tasks, seed=seed, workers=workers, cache=cache).goals
         tokens, mask = text_tokens(cfg, lm)(list(goals))
     else:
         tokens, mask = text_tokens(cfg, lm)(data["subgoals"])
-    cells = dataset_cells(cfg.env, cfg.train_tasks, cfg.seed, cache=cache) if cfg.grounding_heads else None
+    cells = dataset_cells(cfg.env, n_tasks, seed, cache=cache) if cfg.grounding_heads else None
     maps = None
     if cfg.map_labels == "bilinear":
-        maps = (bilinear_targets(dataset_points(cfg.env, cfg.train_tasks, cfg.seed, cache=cache)) + 1e-9).log()
-    return dict(mean=data["mean"], std=data["std"], z=standardise(data["z"]), first=standardise(data["first"]),
-                tokens=tokens, mask=mask, cells=cells, maps=maps)
+        maps = (bilinear_targets(dataset_points(cfg.env, n_tasks, seed, cache=cache)) + 1e-9).log()
+    return dict(z=data["z"], first=data["first"], mean=data["mean"], std=data["std"], tokens=tokens, mask=mask,
+                cells=cells, maps=maps)
 
 
 def text_tokens(cfg: DiffusionConfig, lm: TextEncoder) -> SubgoalTokens:
@@ -94,7 +108,8 @@ def train_diffusion(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: 
         grounded model grows out of the same model without grounding (`_grown_from_ungrounded`)."""
         state = load_if_released(spec.weights_name(cfg.env), key)   # corrupt ones raise
         if state is None:
-            return _grown_from_ungrounded(cfg, autoencoder, lm, model, cache, training_data) or \
+            return _from_fewer_tasks(cfg, autoencoder, lm, spec, cache) or \
+                _grown_from_ungrounded(cfg, autoencoder, lm, model, cache, training_data) or \
                 _from_own_maps(cfg, autoencoder, lm, spec) or _from_legacy_scene(cfg)
         # only the EMA ships: the raw network restarts from it, which costs little this late in training
         save_snapshot(cache, key, int(state["ema_updates"]), state)
@@ -102,6 +117,23 @@ def train_diffusion(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: 
 
     return train_resumable("video_diffusion", key, CODE_VERSION, model, make_loss, cfg.steps, cfg.lr, 0.0,
                            cfg.seed, minutes, cache, after_step=after_step, extendable=True, warm_start=from_release)
+
+
+def _from_fewer_tasks(cfg: DiffusionConfig, autoencoder, lm, spec, cache: ArtifactCache) -> tuple[dict, TrainLog] | None:
+    """A model on D_video grown by `extra_tasks` continues the one without them, with its log: its run in the
+    cache (finished, or in progress: the furthest along), else its release. The data's standardisation is
+    reset from the grown data (`make_loss`): the same scenes, so it moves little."""
+    if not cfg.extra_tasks:
+        return None
+    parent = identity(replace(cfg, extra_tasks=0), autoencoder, lm)
+    runs = [run for name in ("video_diffusion", "video_diffusion.checkpoint")
+            if (run := cache.load(name, parent, CODE_VERSION)) is not None]
+    if runs:
+        run = max(runs, key=lambda r: r["log"].steps_done)
+        return run["model"], run["log"]
+    if (state := load_if_released(spec.weights_name(cfg.env), parent)) is None:
+        return None
+    return {**state, **net_from_ema(state)}, TrainLog.from_curve(spec.released_info(cfg.env)["training_curve"])
 
 
 def _from_own_maps(cfg: DiffusionConfig, autoencoder, lm, spec) -> tuple[dict, TrainLog] | None:

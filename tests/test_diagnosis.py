@@ -128,3 +128,21 @@ def test_the_retry_probe_tells_a_scene_that_fails_every_plan_from_a_scene_a_fail
     dropped = retry_probe(paint_block, DropsThenReplays(), task)
     assert dropped["failed plans"] == 1 and dropped["planned again from the scene before"] == (1, 1)
     assert dropped["the episodes' plans after a failed plan"] == (1, 1)     # the oracle, from where the block fell
+
+
+def test_a_judged_episode_tells_valid_next_steps_from_the_others(paint_block):
+    from hip_lite.planners.evaluation import choice_kinds
+    with paint_block.make_env() as env:
+        task = paint_block.sample_tasks("unseen", 1, 0)[0]
+        oracle = run_episode(paint_block, env, OraclePlanner(), task, judge=True)
+        still = run_episode(paint_block, env, StandStill(), task, judge=True)
+        wrong = run_episode(paint_block, env, StandStill(wrong=True), task, judge=True)
+        plain = run_episode(paint_block, env, OraclePlanner(), task)
+    assert oracle.valid == [True] * len(oracle.subgoals) and all(oracle.completed)
+    assert still.valid == [True] * len(still.subgoals) and not any(still.completed)   # the right step, not carried out
+    assert wrong.valid and not any(wrong.valid)         # the plan's last step, named first, from the start
+    assert plain.valid is None and "valid" not in plain.as_dict() and oracle.as_dict()["valid"] == oracle.valid
+    reports = [{"results": [r.as_dict() for r in (oracle, still, wrong)]}]
+    n = lambda r: len(r.subgoals)
+    assert choice_kinds(reports) == {"valid, completed": n(oracle), "valid, not completed": n(still),
+                                     "not a valid next step": n(wrong)}

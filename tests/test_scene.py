@@ -165,7 +165,8 @@ def test_a_rung_takes_more_seeds_of_its_closed_loop(tmp_path, monkeypatch):
     from hip_lite.report import ladder
 
     monkeypatch.setattr(figures, "figures_dir", lambda scale: tmp_path)
-    loop = lambda success, first: {"success": [success], "progress": [0.5],
+    kinds = lambda a, b, c: dict(zip(("valid, completed", "valid, not completed", "not a valid next step"), (a, b, c)))
+    loop = lambda success, first: {"success": [success], "progress": [0.5], "choices": kinds(30, 20, 10),
                                    "completion_after": {"first plan": [first, 50], "after a failed plan": [1, 9]}}
     ladder.record("paint-block", {"name": "wider head", "plan_success": 0.8, "seeds": [0], "loop_tasks": 50,
                                   "seconds": 10.0, "loop": {"hip": loop(0.2, 30)}})
@@ -173,13 +174,16 @@ def test_a_rung_takes_more_seeds_of_its_closed_loop(tmp_path, monkeypatch):
 
     def closed_loop(env, tasks, seeds, workers=1):
         asked.append(list(seeds))
-        return {"hip": {"success": [0.4] * len(seeds), "progress": [0.6] * len(seeds),
+        return {"hip": {"success": [0.4] * len(seeds), "progress": [0.6] * len(seeds), "choices": kinds(40, 5, 15),
                         "completion_after": {"first plan": (40, 50), "after a failed plan": (2, 10)}}}
     monkeypatch.setattr(ladder, "closed_loop", closed_loop)
     row = ladder.with_seeds("paint-block", "wider head", [0, 1])
     assert asked == [[1]] and row["seeds"] == [0, 1] and row["plan_success"] == 0.8
     assert row["loop"]["hip"]["success"] == [0.2, 0.4] and row["loop"]["hip"]["progress"] == [0.5, 0.6]
     assert row["loop"]["hip"]["completion_after"] == {"first plan": [70, 100], "after a failed plan": [3, 19]}
+    assert row["loop"]["hip"]["choices"] == kinds(70, 25, 25)
+    assert ladder.choice_lines([row]) == ["  rung 'wider head', hip's 120 choices: valid, completed 70 (58%); "
+                                          "valid, not completed 25 (21%); not a valid next step 25 (21%)"]
     with pytest.raises(ValueError, match="not measured yet"):
         ladder.with_seeds("paint-block", "point maps", [1])
 

@@ -5,9 +5,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from hip_lite.core.scales import FRAMES_PER_SUBGOAL
 from hip_lite.core.timing import Timer
 from hip_lite.envs.base import Domain, TabletopEnv
 from hip_lite.envs.clips import Clip
+from hip_lite.envs.oracle import accepts_next
 from hip_lite.planners.base import Planner
 
 
@@ -20,24 +22,29 @@ class EpisodeResult:
     progress: float             # fraction of the oracle's plan for the task reached (see `run_episode`)
     timer: Timer
     clips: list[Clip] = field(default_factory=list)
+    valid: list[bool] | None = None   # per subgoal, when judged: a step the oracle would have taken from there
 
     def as_dict(self) -> dict:
+        judged = {} if self.valid is None else {"valid": self.valid}
         return {"goal": self.goal, "success": self.success, "subgoals": self.subgoals,
-                "completed": self.completed, "progress": self.progress, "timing": self.timer.summary()}
+                "completed": self.completed, **judged, "progress": self.progress, "timing": self.timer.summary()}
 
 
-def run_episode(domain: Domain, env: TabletopEnv, planner: Planner, task, record: bool = False) -> EpisodeResult:
+def run_episode(domain: Domain, env: TabletopEnv, planner: Planner, task, record: bool = False,
+                judge: bool = False) -> EpisodeResult:
     """Run `planner` on `task` until success, the planner stops, or the subgoal budget is spent.
 
     Besides success, the episode's `progress`: the fraction of the oracle's plan for the task whose
     subgoals held after some executed plan and not at the start, a partial credit that tells planners
-    apart when few tasks succeed (kitchen-tasks' success is already such a fraction)."""
+    apart when few tasks succeed (kitchen-tasks' success is already such a fraction). With `judge`, each
+    chosen subgoal is also judged before its plan runs: would the oracle take it as a next step from that
+    scene (`oracle.accepts_next`, on a restored copy of the scene; the planner never learns the verdict)."""
     timer = Timer()
     goal = domain.goal_text(task)
     obs = env.reset(task)
     planner.reset(env, task, goal)
     reached = {w: False for w in domain.plan_of(task) if not env.subgoal_done(w)}
-    subgoals, completed, clips = [], [], []
+    subgoals, completed, clips, valid = [], [], [], [] if judge else None
     for _ in range(domain.max_subgoals):
         if env.success() >= 1.0:
             break
@@ -46,6 +53,8 @@ def run_episode(domain: Domain, env: TabletopEnv, planner: Planner, task, record
             break
         subgoals.append(plan.subgoal)
         held_before = env.subgoal_done(plan.subgoal)
+        if judge:
+            valid.append(bool(accepts_next(env, plan.subgoal, FRAMES_PER_SUBGOAL)))
         frames, states = plan.execute(env, obs, timer, record)   # open loop, or closed loop (planners.base)
         obs = frames[-1]
         completed.append(not held_before and bool(env.subgoal_done(plan.subgoal)))
@@ -53,4 +62,4 @@ def run_episode(domain: Domain, env: TabletopEnv, planner: Planner, task, record
         if record:
             clips.append(Clip(plan.subgoal, np.stack(frames), np.stack(states).astype(np.float32), plan.video))
     progress = float(np.mean(list(reached.values()))) if reached else 1.0   # nothing left to do at the start
-    return EpisodeResult(goal, float(env.success()), subgoals, completed, progress, timer, clips)
+    return EpisodeResult(goal, float(env.success()), subgoals, completed, progress, timer, clips, valid)

@@ -16,21 +16,22 @@ MAX_TASKS = 10_000
 
 
 def _evaluate_chunk(job) -> list[dict]:
-    env_name, planner_name, scale, indexed_tasks, desc = job
+    env_name, planner_name, scale, indexed_tasks, desc, judge = job
     domain = get_domain(env_name)
     planner = make_planner(planner_name, env_name, scale)
     rows = []
     with domain.make_env() as env:
         for index, task in tqdm(indexed_tasks, desc=desc, disable=not desc, unit="episode"):
-            result = run_episode(domain, env, planner, task)
+            result = run_episode(domain, env, planner, task, judge=judge)
             rows.append({"task": index, **result.as_dict(), "_timer": result.timer})
     return rows
 
 
 def evaluate(env: str, planner: str, split: str, tasks: int, seed: int = 0, scale: str = "ci",
-             workers: int = 1, progress: bool = False) -> dict:
+             workers: int = 1, progress: bool = False, judge: bool = False) -> dict:
     """Evaluate `planner` on `tasks` tasks of `split`; returns the JSON-ready report. With `progress`, a bar
-    on stderr counts episodes (one process) or the workers' shares of them."""
+    on stderr counts episodes (one process) or the workers' shares of them; with `judge`, each episode's
+    choices are judged as valid next steps or not (`run_episode`, `choice_kinds`)."""
     domain = get_domain(env)
     check_split(split)
     if tasks > MAX_TASKS:
@@ -40,7 +41,7 @@ def evaluate(env: str, planner: str, split: str, tasks: int, seed: int = 0, scal
     make_planner(planner, env, scale)  # fail fast on an unknown planner or missing weights (or a ci run's training)
     indexed = list(enumerate(domain.sample_tasks(split, tasks, seed)))
     desc = f"{planner} on {env}" if progress and progress_enabled() else ""
-    jobs = [(env, planner, scale, chunk, desc if workers <= 1 else "") for chunk in chunks(indexed, max(1, workers))]
+    jobs = [(env, planner, scale, chunk, desc if workers <= 1 else "", judge) for chunk in chunks(indexed, max(1, workers))]
     rows = [r for rs in parallel_map(_evaluate_chunk, jobs, workers, desc if workers > 1 else "") for r in rs]
     timer = Timer()
     for row in rows:
@@ -84,6 +85,22 @@ def completion_after(reports) -> dict:
                 counts[key][0] += int(done)
                 counts[key][1] += 1
     return {k: tuple(v) for k, v in counts.items()}
+
+
+CHOICE_KINDS = ("valid, completed", "valid, not completed", "not a valid next step")
+
+
+def choice_kinds(reports) -> dict:
+    """Where a closed loop's subgoal budget went, summed over `evaluate(..., judge=True)` reports: its choices
+    that were a valid next step and whose plan completed them, those whose plan did not, and the choices that
+    were not a valid next step (on object-arrange: the dirty object sent straight to the brown box, a clean one
+    to the blue box). `completion_after` counts plans alone; this tells the task level's misses from them."""
+    counts = dict.fromkeys(CHOICE_KINDS, 0)
+    for report in reports:
+        for row in report["results"]:
+            for valid, done in zip(row["valid"], row["completed"]):
+                counts[CHOICE_KINDS[0 if valid and done else 1 if valid else 2]] += 1
+    return counts
 
 
 def mean_and_stderr(values) -> tuple[float, float]:

@@ -32,7 +32,7 @@ from hip_lite.envs import domain_settings, get_domain
 from hip_lite.report import runtime
 from hip_lite.planners import make_planner
 from hip_lite.planners.diagnosis import retry_probe
-from hip_lite.planners.evaluation import completion_after, evaluate
+from hip_lite.planners.evaluation import choice_kinds, completion_after, evaluate
 
 LOOP_PLANNERS = ("hip", "hip-oracle-subgoals")
 # the released models a domain's HiP reads, by weights name (the language model is shared by the domains)
@@ -134,13 +134,13 @@ def plan_success(env: str, n_cases: int = 100, seed: int = 0) -> dict:
 
 
 def closed_loop(env: str, tasks: int, seeds, workers: int = 1, planners=LOOP_PLANNERS) -> dict:
-    """Success, progress and `completion_after` of each of `planners` on unseen tasks, per seed."""
+    """Success, progress, `completion_after` and `choice_kinds` of each of `planners` on unseen tasks, per seed."""
     out = {}
     for planner in planners:
-        reports = [evaluate(env, planner, "unseen", tasks, seed=s, scale="full", workers=workers, progress=True)
-                   for s in seeds]
+        reports = [evaluate(env, planner, "unseen", tasks, seed=s, scale="full", workers=workers, progress=True,
+                            judge=True) for s in seeds]
         out[planner] = {"success": [r["success_rate"] for r in reports], "progress": [r["progress_rate"] for r in reports],
-                        "completion_after": completion_after(reports)}
+                        "completion_after": completion_after(reports), "choices": choice_kinds(reports)}
     return out
 
 
@@ -224,6 +224,18 @@ def ladder_lines(env: str, rows: list[dict]) -> list[str]:
             lines.append(f"  {r.name:<18}not on its own: in the models of rung '{together}', measured with it")
         else:
             lines.append(f"  {r.name:<18}not measured yet: python -m hip_lite.report.ladder --env {env} --rung '{r.name}'")
+    return lines
+
+
+def choice_lines(rows: list[dict]) -> list[str]:
+    """Where HiP's subgoal budget went on each rung whose closed loop judged its choices (`choice_kinds`)."""
+    lines = []
+    for row in rows:
+        kinds = row["loop"]["hip"].get("choices")
+        if kinds:
+            total = sum(kinds.values())
+            lines.append(f"  rung '{row['name']}', hip's {total} choices: "
+                         + "; ".join(f"{k} {n} ({n / total:.0%})" for k, n in kinds.items()))
     return lines
 
 
@@ -335,6 +347,8 @@ def with_seeds(env: str, name: str, seeds, workers: int = 1) -> dict:
         loop["progress"] += more["progress"]
         loop["completion_after"] = {k: [a + b for a, b in zip(done, more["completion_after"][k])]
                                     for k, done in loop["completion_after"].items()}
+        if "choices" in loop:       # a rung measured before choices were judged keeps none
+            loop["choices"] = {k: n + more["choices"][k] for k, n in loop["choices"].items()}
     return {**row, "seeds": row["seeds"] + new, "seconds": round(row["seconds"] + time.time() - began, 1)}
 
 

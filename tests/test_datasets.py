@@ -86,3 +86,22 @@ def test_another_valid_order_is_a_valid_next_step_and_a_wrong_step_is_not(tmp_pa
         verdicts.append(bool(valid_next_steps(data, chosen)[i]))
     assert verdicts == [True, False, False], list(zip(choices, verdicts))
     assert valid_next_steps(data, list(data.subgoals)).all()
+
+
+def test_recovery_clips_are_the_oracles_motions_from_the_scenes_its_noisy_twin_leaves(tmp_path, paint_block):
+    from hip_lite.envs.oracle import oracle_episode
+    from hip_lite.visual import recovery_clips as rc
+    exact = rc.RecoveryConfig("paint-block", 2, pick_sigma_m=0.0, place_sigma_m=0.0)
+    data = rc.load_recovery_dataset(exact, cache=ArtifactCache(tmp_path))
+    tasks = paint_block.sample_tasks("seen", 2, exact.seed, purpose="train")
+    with paint_block.make_env() as env:        # without noise the twin is the oracle: its episodes, clip by clip
+        oracle = [clip for task in tasks for clip in oracle_episode(paint_block, env, task, exact.T)[2]]
+    assert data.subgoals == [c.subgoal for c in oracle] and data.frames.shape[1:] == (16, 48, 64, 3)
+    assert np.abs(data.states - np.stack([c.states for c in oracle])).max() < 1e-4
+    assert [c[label] for c, label in zip(data.candidates, data.labels)] == data.subgoals
+    noisy = rc.load_recovery_dataset(rc.RecoveryConfig("paint-block", 3, pick_sigma_m=0.05, place_sigma_m=0.05),
+                                     cache=ArtifactCache(tmp_path))
+    again = [i for i in range(1, len(noisy)) if noisy.task_index[i] == noisy.task_index[i - 1]
+             and noisy.subgoals[i] == noisy.subgoals[i - 1]]
+    assert again                                # a missed subgoal is done again, from the scene the miss left
+    assert not np.array_equal(noisy.frames[again[0], 0], noisy.frames[again[0] - 1, 0])

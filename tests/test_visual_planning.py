@@ -353,11 +353,12 @@ def test_a_machine_without_the_training_cache_takes_the_released_autoencoder_and
 
 
 def test_a_grown_d_video_joins_both_sets_and_standardises_them_together(monkeypatch):
-    cfg = replace(DiffusionConfig(env="object-arrange", train_tasks=2, grounding_heads=0), extra_tasks=3)
-    z = {2: torch.zeros(4, 2, 3, 3), 3: torch.full((6, 2, 3, 3), 5.0)}      # the extra set is unlike the first
+    cfg = replace(DiffusionConfig(env="object-arrange", train_tasks=2, grounding_heads=0), extra_tasks=3, recovery_tasks=4)
+    z = {2: torch.zeros(4, 2, 3, 3), 3: torch.full((4, 2, 3, 3), 5.0), 4: torch.full((2, 2, 3, 3), 5.0)}
+    sources = {2: (cfg.seed, False), 3: (video_diffusion.EXTRA_SEED, False), 4: (video_diffusion.RECOVERY_SEED, True)}
 
-    def one_set(cfg, autoencoder, lm, n_tasks, seed, workers, cache):
-        assert seed == (cfg.seed if n_tasks == cfg.train_tasks else video_diffusion.EXTRA_SEED)
+    def one_set(cfg, autoencoder, lm, n_tasks, seed, workers, cache, recovery=False):
+        assert (seed, recovery) == sources[n_tasks]
         return dict(z=z[n_tasks], first=z[n_tasks][:, :1], mean=z[n_tasks].mean(), std=torch.ones(()),
                     tokens=torch.ones(len(z[n_tasks]), 1), mask=torch.ones(len(z[n_tasks]), 1), cells=None, maps=None)
     monkeypatch.setattr(video_diffusion, "_set_tensors", one_set)
@@ -380,3 +381,13 @@ def test_a_grown_d_video_continues_the_furthest_run_without_it(monkeypatch, tmp_
                {"model": {"w": torch.zeros(1)}, "log": TrainLog([999], [0.0], [1.0])})
     state, log = video_diffusion._from_fewer_tasks(cfg, None, None, video_diffusion.MODEL, cache)
     assert log.steps_done == 300 and float(state["w"]) == 300.0
+    monkeypatch.setattr(video_diffusion, "identity",        # recovery clips on grown data: the grown model, else
+                        lambda cfg, autoencoder, lm: {"extra": cfg.extra_tasks, "recovery": cfg.recovery_tasks})
+    with_recovery = replace(cfg, recovery_tasks=7)          # the model before it (the grown one has no run here)
+    for name, steps in (("video_diffusion", 100), ("video_diffusion.checkpoint", 300)):
+        cache.save(name, {"extra": 0, "recovery": 0}, video_diffusion.CODE_VERSION,
+                   {"model": {"w": torch.full((1,), float(steps))}, "log": TrainLog([steps - 1], [0.0], [1.0])})
+    assert video_diffusion._from_fewer_tasks(with_recovery, None, None, video_diffusion.MODEL, cache)[1].steps_done == 300
+    cache.save("video_diffusion", {"extra": 5, "recovery": 0}, video_diffusion.CODE_VERSION,
+               {"model": {"w": torch.zeros(1)}, "log": TrainLog([399], [0.0], [1.0])})
+    assert video_diffusion._from_fewer_tasks(with_recovery, None, None, video_diffusion.MODEL, cache)[1].steps_done == 400

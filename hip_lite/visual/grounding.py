@@ -33,6 +33,7 @@ from hip_lite.core.scales import FRAMES_PER_SUBGOAL
 from hip_lite.envs import get_domain
 from hip_lite.envs.datasets import load_dataset
 from hip_lite.envs.robot import N_JOINTS
+from hip_lite.visual.recovery_clips import load_clips
 
 ROWS, COLS = 12, 16          # z^T's cells (4 x 4 pixels each); the canvas is z^T over z^H over z^W
 PIXELS_PER_CELL = 4
@@ -114,18 +115,22 @@ def grasp_cells(env_name: str, states: np.ndarray) -> np.ndarray:
 
 
 def dataset_points(env: str, train_tasks: int, seed: int = 0, split: str = "seen",
-                   cache: ArtifactCache | None = None) -> torch.Tensor:
-    """The pick and place pixels (`grasp_points`) of an oracle dataset's clips (forward kinematics), cached."""
+                   cache: ArtifactCache | None = None, recovery: bool = False) -> torch.Tensor:
+    """The pick and place pixels (`grasp_points`) of an oracle dataset's clips (forward kinematics), or with
+    `recovery` of its recovery clips' (`recovery_clips`, seen tasks), cached."""
     cache = cache or ArtifactCache()
-    config = {"env": env, "tasks": train_tasks, "seed": seed, "split": split}
-    build = lambda: grasp_points(env, load_dataset(env, train_tasks, seed, split=split, cache=cache).states)
+    config = {"env": env, "tasks": train_tasks, "seed": seed, "split": split, **({"recovery": True} if recovery else {})}
+    if recovery:
+        build = lambda: grasp_points(env, load_clips(env, train_tasks, seed, recovery=True, cache=cache).states)
+    else:
+        build = lambda: grasp_points(env, load_dataset(env, train_tasks, seed, split=split, cache=cache).states)
     return torch.from_numpy(cache.get_or_build("grounding_points", config, source_hash("visual/grounding.py"), build))
 
 
 def dataset_cells(env: str, train_tasks: int, seed: int = 0, split: str = "seen",
-                  cache: ArtifactCache | None = None) -> torch.Tensor:
-    """The grounding labels (cells) of an oracle dataset's clips."""
-    return torch.from_numpy(cells_of_points(dataset_points(env, train_tasks, seed, split, cache).numpy()))
+                  cache: ArtifactCache | None = None, recovery: bool = False) -> torch.Tensor:
+    """The grounding labels (cells) of an oracle dataset's clips (or of its recovery clips)."""
+    return torch.from_numpy(cells_of_points(dataset_points(env, train_tasks, seed, split, cache, recovery).numpy()))
 
 
 class GroundingHead(nn.Module):

@@ -66,13 +66,14 @@ class DiffusionConfig:
                                    # (`grounding.bilinear_targets`), as precise as a planning-time head can make them
     extra_tasks: int = 0           # more seen tasks (seed `envs.EXTRA_SEED`) beside `train_tasks`: D_video grown to the
                                    # paper's size, trained on from the model without them (`video_diffusion`)
+    recovery_tasks: int = 0        # and the recovery clips of this many more (`recovery_clips`), trained on likewise
 
 
 # fields added after the first releases: left out of the identity at these values, so that those
 # releases and checkpoints keep their identity (and a grounded model can start from them)
 _LATER_FIELDS = {"grounding_heads": 0, "grounding_weight": 1.0}
 # left out of every identity at its default (the released models predate it)
-_DEFAULT_OMITTED = {"condition": "subgoal", "map_labels": "own", "extra_tasks": 0}
+_DEFAULT_OMITTED = {"condition": "subgoal", "map_labels": "own", "extra_tasks": 0, "recovery_tasks": 0}
 
 
 def diffusion_config(env: str, scale: str) -> DiffusionConfig:
@@ -85,7 +86,7 @@ def diffusion_config(env: str, scale: str) -> DiffusionConfig:
     # ci: a tiny net for 100 steps; lr 1e-3 so that its loss visibly falls in that time (at 3e-4 it
     # fell 3% in 80 steps, 33% in 200)
     return replace(full, train_tasks=get_scale(scale).train_tasks, steps=100, batch_size=16, width=16, ema=0.99,
-                   snapshot_every=50, lr=1e-3, extra_tasks=0)
+                   snapshot_every=50, lr=1e-3, extra_tasks=0, recovery_tasks=0)
 
 
 # --- the network ---------------------------------------------------------------------------------

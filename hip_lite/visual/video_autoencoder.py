@@ -38,6 +38,7 @@ from hip_lite.core.training import TrainResult, train_resumable
 from hip_lite.core.weights import fingerprint
 from hip_lite.envs import domain_settings
 from hip_lite.envs.datasets import load_dataset
+from hip_lite.visual.recovery_clips import load_clips
 
 CODE_VERSION = "video-autoencoder-2"  # 2: foreground-weighted loss
 
@@ -249,15 +250,17 @@ def tiled_first_frames(videos: np.ndarray, T: int = FRAMES_PER_SUBGOAL) -> np.nd
 
 
 def encode_video_dataset(autoencoder: TriplaneAutoencoder, env: str, train_tasks: int, seed: int = 0,
-                         workers: int = 1, cache: ArtifactCache | None = None) -> dict:
-    """Latents of D_video and of its tiled first frames, cached per autoencoder weights, with the
-    per-channel mean and std that standardise them (diffusion assumes unit-scale data)."""
+                         workers: int = 1, cache: ArtifactCache | None = None, recovery: bool = False) -> dict:
+    """Latents of D_video (with `recovery`, of its recovery clips: `recovery_clips`) and of its tiled first frames,
+    cached per autoencoder weights, with the per-channel mean and std that standardise them (diffusion assumes
+    unit-scale data)."""
     cache = cache or ArtifactCache()
-    config = {"env": env, "train_tasks": train_tasks, "seed": seed, "autoencoder": fingerprint(autoencoder)}
+    config = {"env": env, "train_tasks": train_tasks, "seed": seed, "autoencoder": fingerprint(autoencoder),
+              **({"recovery": True} if recovery else {})}
     hit = cache.load("video_latents", config, CODE_VERSION)
     if hit is not None:
         return hit
-    videos, subgoals = load_dataset(env, train_tasks, seed=seed, workers=workers, cache=cache).video()
+    videos, subgoals = load_clips(env, train_tasks, seed, recovery, workers, cache).video()
     parts = [(autoencoder.encode_numpy(chunk), autoencoder.encode_numpy(tiled_first_frames(chunk)))
              for chunk in (np.asarray(videos[i:i + ENCODE_CHUNK]) for i in range(0, len(videos), ENCODE_CHUNK))]
     z = torch.cat([zc for zc, _ in parts])

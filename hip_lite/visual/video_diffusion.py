@@ -21,10 +21,10 @@ from hip_lite.core.text import GOAL_TOKENS, TEXT_TOKENS, SubgoalTokens, TextEnco
 from hip_lite.core.training import TrainLog, TrainResult, legacy_release, train_resumable
 from hip_lite.core.weights import WeightsError, load_if_released
 from hip_lite.envs import EXTRA_SEED
-from hip_lite.envs.datasets import load_dataset
 from hip_lite.visual.grounding import bilinear_targets, dataset_cells, dataset_points, pretrain
 from hip_lite.visual.noise_model import (CODE_VERSION, DiffusionConfig, VideoDiffusion,
                                          diffusion_config, identity, net_from_ema)
+from hip_lite.visual.recovery_clips import RECOVERY_SEED, load_clips
 from hip_lite.visual.snapshots import release_snapshots, save_snapshot
 from hip_lite.visual.video_autoencoder import TriplaneAutoencoder, encode_video_dataset
 
@@ -35,9 +35,11 @@ def training_tensors(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm:
                      cache: ArtifactCache | None = None) -> dict:
     """D_video as the noise model trains on it: standardised latents `z` and first frames `first`, the
     subgoals' word states `tokens` and `mask`, the grounding labels `cells` (None without a grounding
-    head), and the standardisation `mean` and `std`; of `train_tasks` seen tasks and `extra_tasks` more."""
-    sets = [(cfg.train_tasks, cfg.seed)] + ([(cfg.extra_tasks, EXTRA_SEED)] if cfg.extra_tasks else [])
-    parts = [_set_tensors(cfg, autoencoder, lm, n, seed, workers, cache) for n, seed in sets]
+    head), and the standardisation `mean` and `std`; of `train_tasks` seen tasks, `extra_tasks` more and the recovery
+    clips of `recovery_tasks` more (`recovery_clips`)."""
+    sets = [(cfg.train_tasks, cfg.seed, False)] + ([(cfg.extra_tasks, EXTRA_SEED, False)] if cfg.extra_tasks else []) \
+        + ([(cfg.recovery_tasks, RECOVERY_SEED, True)] if cfg.recovery_tasks else [])
+    parts = [_set_tensors(cfg, autoencoder, lm, n, seed, workers, cache, recovery) for n, seed, recovery in sets]
     joined = {k: None if parts[0][k] is None else torch.cat([part[k] for part in parts])
               for k in parts[0] if k not in ("mean", "std")}
     if len(parts) == 1:
@@ -48,18 +50,20 @@ def training_tensors(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm:
     return {**joined, "mean": mean, "std": std, "z": standardise(joined["z"]), "first": standardise(joined["first"])}
 
 
-def _set_tensors(cfg: DiffusionConfig, autoencoder, lm, n_tasks: int, seed: int, workers: int, cache) -> dict:
-    """One oracle dataset's latents, word states and grounding labels, not yet standardised."""
-    data = encode_video_dataset(autoencoder, cfg.env, n_tasks, seed, workers, cache)
+def _set_tensors(cfg: DiffusionConfig, autoencoder, lm, n_tasks: int, seed: int, workers: int, cache,
+                 recovery: bool = False) -> dict:
+    """One dataset's latents, word states and grounding labels, not yet standardised: the oracle's clips of
+    `n_tasks` tasks, or their recovery clips."""
+    data = encode_video_dataset(autoencoder, cfg.env, n_tasks, seed, workers, cache, recovery)
     if cfg.condition == "goal":   # UniPi's video model: each clip's whole goal, not its subgoal
-        goals = load_dataset(cfg.env, n_tasks, seed=seed, workers=workers, cache=cache).goals
+        goals = load_clips(cfg.env, n_tasks, seed, recovery, workers, cache).goals
         tokens, mask = text_tokens(cfg, lm)(list(goals))
     else:
         tokens, mask = text_tokens(cfg, lm)(data["subgoals"])
-    cells = dataset_cells(cfg.env, n_tasks, seed, cache=cache) if cfg.grounding_heads else None
+    cells = dataset_cells(cfg.env, n_tasks, seed, cache=cache, recovery=recovery) if cfg.grounding_heads else None
     maps = None
     if cfg.map_labels == "bilinear":
-        maps = (bilinear_targets(dataset_points(cfg.env, n_tasks, seed, cache=cache)) + 1e-9).log()
+        maps = (bilinear_targets(dataset_points(cfg.env, n_tasks, seed, cache=cache, recovery=recovery)) + 1e-9).log()
     return dict(z=data["z"], first=data["first"], mean=data["mean"], std=data["std"], tokens=tokens, mask=mask,
                 cells=cells, maps=maps)
 
@@ -120,19 +124,21 @@ def train_diffusion(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: 
 
 
 def _from_fewer_tasks(cfg: DiffusionConfig, autoencoder, lm, spec, cache: ArtifactCache) -> tuple[dict, TrainLog] | None:
-    """A model on D_video grown by `extra_tasks` continues the one without them, with its log: its run in the
-    cache (finished, or in progress: the furthest along), else its release. The data's standardisation is
-    reset from the grown data (`make_loss`): the same scenes, so it moves little."""
-    if not cfg.extra_tasks:
+    """A model on D_video grown by recovery clips continues the one without them, and one grown by `extra_tasks`
+    the one without those, with its log: its run in the cache (finished, or in progress: the furthest along), else
+    its release, else (recovery clips on grown data) the one before that. The data's standardisation is reset from
+    the grown data (`make_loss`): the same kind of scenes, so it moves little."""
+    if not (cfg.recovery_tasks or cfg.extra_tasks):
         return None
-    parent = identity(replace(cfg, extra_tasks=0), autoencoder, lm)
+    fewer = replace(cfg, recovery_tasks=0) if cfg.recovery_tasks else replace(cfg, extra_tasks=0)
+    parent = identity(fewer, autoencoder, lm)
     runs = [run for name in ("video_diffusion", "video_diffusion.checkpoint")
             if (run := cache.load(name, parent, CODE_VERSION)) is not None]
     if runs:
         run = max(runs, key=lambda r: r["log"].steps_done)
         return run["model"], run["log"]
     if (state := load_if_released(spec.weights_name(cfg.env), parent)) is None:
-        return None
+        return _from_fewer_tasks(fewer, autoencoder, lm, spec, cache)
     return {**state, **net_from_ema(state)}, TrainLog.from_curve(spec.released_info(cfg.env)["training_curve"])
 
 

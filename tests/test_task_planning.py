@@ -265,7 +265,8 @@ def test_pixel_tokens_from_a_later_cycle_join_a_trained_decoder_without_changing
 
 def test_a_grown_cycle_reads_more_tasks_while_the_cycles_before_it_stay_as_released(monkeypatch, small_lm):
     from hip_lite.core.training import TrainLog, TrainResult
-    cfg = replace(tp.classifier_config("paint-block", "ci"), cycles=3, extra_tasks=2, grown_tasks=5, grown_from=3)
+    cfg = replace(tp.classifier_config("paint-block", "ci"), cycles=3, extra_tasks=2, grown_tasks=5, grown_from=3,
+                  grown_recovery_tasks=4)
     loaded, cycles = [], []
 
     class Loaded(Exception):
@@ -279,14 +280,15 @@ def test_a_grown_cycle_reads_more_tasks_while_the_cycles_before_it_stay_as_relea
         loaded.clear()
         with pytest.raises(Loaded):
             make_loss(None)
-        cycles.append((identity.get("cycles", 1), identity.get("grown_tasks", 0), list(loaded)))
+        cycles.append((identity.get("cycles", 1), identity.get("grown_recovery_tasks", 0), list(loaded)))
         return TrainResult(model, TrainLog([steps - 1], [0.0], [60.0]), True)
-    monkeypatch.setattr(tp, "load_dataset", lambda env, n, seed=0, **kwargs: loaded.append((n, seed)))
+    monkeypatch.setattr(tp, "load_clips", lambda env, n, seed, recovery, *args: loaded.append((n, seed, recovery)))
     monkeypatch.setattr(tp, "classify_tensors", classify_tensors)
     monkeypatch.setattr(tp, "train_resumable", train_resumable)
     tp.train_classifier(cfg, small_lm)
-    n, extra = cfg.train_tasks, tp.EXTRA_SEED
-    assert cycles == [(1, 0, [(n, 0), (2, extra)]), (2, 0, [(n, 0), (2, extra)]), (3, 5, [(n, 0), (5, extra)])]
+    n, extra, own = cfg.train_tasks, (tp.EXTRA_SEED, False), (0, False)
+    before = [(n, *own), (2, *extra)]
+    assert cycles == [(1, 0, before), (2, 0, before), (3, 4, [(n, *own), (5, *extra), (4, tp.RECOVERY_SEED, True)])]
 
 
 def test_the_calibrated_f_phi_reads_the_refit_heads_extra_tasks(monkeypatch):

@@ -26,12 +26,13 @@ from hip_lite.core.training import TrainLog, TrainResult, train_resumable
 from hip_lite.core.weights import fingerprint
 from hip_lite.envs import EXTRA_SEED, domain_settings, extra_seen_tasks
 from hip_lite.envs.base import words
-from hip_lite.envs.datasets import OracleDataset, load_dataset, valid_next_steps
+from hip_lite.envs.datasets import OracleDataset, valid_next_steps
 from hip_lite.task import scene_targets
 from hip_lite.task.candidate_decoder import CandidateDecoder
 from hip_lite.task.language import LanguageModel
 from hip_lite.task.proposer import LMProposer
 from hip_lite.visual import video_autoencoder
+from hip_lite.visual.recovery_clips import RECOVERY_SEED, load_clips
 
 CODE_VERSION = "subgoal-classifier-3"  # 2: goal <sep> summary state; 3: per-word candidate states in context
 
@@ -62,16 +63,18 @@ class ClassifierConfig:
     pixel_tokens_from: int = 1  # with pixel_tokens: the first cycle that has them; the cycles before train without
                                 # (so a trained f_phi takes them on, its pixel convolutions starting at zero)
     grown_tasks: int = 0      # > 0: the cycles from `grown_from` on read this many extra seen tasks instead of
-    grown_from: int = 1       # `extra_tasks` (a trained f_phi continues on D_classify grown to the paper's size)
+    grown_from: int = 1       # `extra_tasks` (a trained f_phi continues on D_classify grown to the paper's size),
+    grown_recovery_tasks: int = 0   # and the rows of this many tasks' recovery clips (`visual.recovery_clips`)
 
 
 # Fields added after the first f_phi releases: left out of the identity at these values, so that
 # those releases (paint-block, kitchen-tasks) still load.
 _LATER_FIELDS = {"readout": "mlp", "mirror": False, "goal_context": True, "extra_tasks": 0, "aux_weight": 0.0,
-                 "pixel_tokens": False, "cycles": 1, "pixel_tokens_from": 1, "grown_tasks": 0, "grown_from": 1}
+                 "pixel_tokens": False, "cycles": 1, "pixel_tokens_from": 1, "grown_tasks": 0, "grown_from": 1,
+                 "grown_recovery_tasks": 0}
 # Options a later cycle takes on: the field naming its first cycle, and the values the cycles before it have.
 _FROM_CYCLE = {"pixel_tokens_from": {"pixel_tokens": False, "pixel_tokens_from": 1},
-               "grown_from": {"grown_tasks": 0, "grown_from": 1}}
+               "grown_from": {"grown_tasks": 0, "grown_from": 1, "grown_recovery_tasks": 0}}
 
 
 # The calibrated f_phi's steps with its scene targets. Paint-block's continues from its legacy release; their loss
@@ -100,7 +103,8 @@ def classifier_config(env: str, scale: str, train_tasks: int | None = None) -> C
             full = replace(full, pixel_tokens=True, pixel_tokens_from=PIXEL_TOKENS_FROM[env])
     cfg = full if get_scale(scale).name == "full" else replace(full, train_tasks=get_scale(scale).train_tasks,
                                                                  steps=100, batch_size=32, extra_tasks=0, cycles=1,
-                                                                 pixel_tokens_from=1, grown_tasks=0, grown_from=1)
+                                                                 pixel_tokens_from=1, grown_tasks=0, grown_from=1,
+                                                                 grown_recovery_tasks=0)
     return cfg if train_tasks is None else replace(cfg, train_tasks=train_tasks)
 
 
@@ -234,9 +238,12 @@ def train_classifier(cfg: ClassifierConfig, lm: LanguageModel, minutes: float | 
     model = make_classifier(cfg, text.goal_dim, text.candidate_dim)
 
     def make_loss(_):
-        extra = cfg.grown_tasks if cfg.grown_tasks and cfg.cycles >= cfg.grown_from else cfg.extra_tasks
-        sets = [(cfg.train_tasks, cfg.seed)] + ([(extra, EXTRA_SEED)] if extra else [])
-        datasets = [load_dataset(cfg.env, n, seed=seed, workers=workers, cache=cache) for n, seed in sets]
+        grown = cfg.cycles >= cfg.grown_from
+        extra = cfg.grown_tasks if grown and cfg.grown_tasks else cfg.extra_tasks
+        recovery = cfg.grown_recovery_tasks if grown else 0
+        sets = [(cfg.train_tasks, cfg.seed, False)] + ([(extra, EXTRA_SEED, False)] if extra else []) \
+            + ([(recovery, RECOVERY_SEED, True)] if recovery else [])
+        datasets = [load_clips(cfg.env, n, seed, from_recovery, workers, cache) for n, seed, from_recovery in sets]
         columns = zip(*(classify_tensors(d, text) for d in datasets))
         images, goal, cand, labels = (torch.cat(column) for column in columns)
         if cfg.aux_weight:

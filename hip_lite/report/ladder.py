@@ -11,6 +11,7 @@ Every rung adds one change to the rung before and is measured the same way:
 - what its models cost to train (the minutes of training, wall time, in their released weights' records).
 A measured rung can also be probed (`--retry-probe`, `planners.diagnosis.retry_probe`): does a failed plan of
 HiP with oracle subgoals fail because of the scene it started from, or because of the one a failure left?
+A rung that changes f_phi can also record its choices on held-out rows (`--selection`, `f_phi_selection`).
 
 A rung's scene (hip_lite.core.scene) is fixed when the package is imported, so each rung is measured in its
 own process: `python -m hip_lite.report.ladder --env ENV --rung NAME` starts one with the rung's scene.
@@ -33,6 +34,7 @@ from hip_lite.report import runtime
 from hip_lite.planners import make_planner
 from hip_lite.planners.diagnosis import retry_probe
 from hip_lite.planners.evaluation import choice_kinds, completion_after, evaluate
+from hip_lite.visual.grounding_refit import VALIDATION_SEED
 
 LOOP_PLANNERS = ("hip", "hip-oracle-subgoals")
 # the released models a domain's HiP reads, by weights name (the language model is shared by the domains)
@@ -334,6 +336,38 @@ def success_by_subject_lines(env: str, rows: list[dict], worst: int = 6) -> list
     return lines
 
 
+# the held-out rows f_phi's choices are scored on: (tasks, seed, split); the seen tasks are those the refit head is
+# validated on, drawn apart from every training set's
+SELECTION_ROWS = {"unseen": (50, 0, "unseen"), "held-out seen": (100, VALIDATION_SEED, "seen")}
+
+
+def f_phi_selection(env: str) -> dict:
+    """The released f_phi on `SELECTION_ROWS`: its choices with the LM's candidates, as HiP makes them
+    (`subgoal_classifier.evaluate_selection`), and its scene head's readings (`scene_readings`)."""
+    from hip_lite.envs.datasets import load_dataset
+    from hip_lite.task import language, subgoal_classifier as tp
+    from hip_lite.task.proposer import LMProposer
+    lm = language.load_released()
+    model = tp.load_released(env, lm)
+    text, out = tp.TextFeatures.of(model, lm), {}
+    for name, (tasks, seed, split) in SELECTION_ROWS.items():
+        data = load_dataset(env, tasks, seed=seed, split=split)
+        chosen = tp.evaluate_selection(model, text, LMProposer(lm, env), data, get_domain(env).num_candidates, seed)
+        out[name] = {**{k: v for k, v in chosen.items() if k != "failures"},
+                     **({"scene": tp.scene_readings(model, text, data)} if model.scene is not None else {})}
+    return out
+
+
+def selection_lines(rows: list[dict]) -> list[str]:
+    """f_phi's choices on held-out rows, for each rung that recorded them (`--selection`)."""
+    lines = []
+    for row in rows:
+        for name, r in (row.get("selection") or {}).items():
+            lines.append(f"  rung '{row['name']}', {name} rows ({r['rows']}): valid next step {r['accuracy_lm_valid']:.1%}"
+                         f" (the oracle's own {r['accuracy_lm']:.1%}), on tasks' first rows {r['first_rows_lm_valid']:.1%}")
+    return lines
+
+
 def with_seeds(env: str, name: str, seeds, workers: int = 1) -> dict:
     """Committed rung `name` with its closed loop run on `seeds` as well (those it lacks): plan success as it
     was, each planner's success and progress per seed, `completion_after` summed. The released models must
@@ -363,6 +397,8 @@ def main(argv=None) -> None:
                         help="run the committed rung's closed loop on --seeds it lacks; its plan success stays")
     parser.add_argument("--retry-probe", action="store_true",
                         help="probe the committed rung's failed plans with oracle subgoals (--tasks, first of --seeds)")
+    parser.add_argument("--selection", action="store_true",
+                        help="score the released f_phi's choices on held-out rows into the committed rung")
     parser.add_argument("--by-subject", action="store_true",
                         help="split the committed rung's plan success by what each subgoal moves (plans again)")
     argv = sys.argv[1:] if argv is None else argv
@@ -373,6 +409,10 @@ def main(argv=None) -> None:
     if args.by_subject:
         record(args.env, with_success_by_subject(args.env, args.rung))
         print("\n".join(success_by_subject_lines(args.env, [committed_rung(args.env, args.rung)])))
+        return
+    if args.selection:
+        record(args.env, {**committed_rung(args.env, args.rung), "selection": f_phi_selection(args.env)})
+        print("\n".join(selection_lines([committed_rung(args.env, args.rung)])))
         return
     if args.retry_probe:
         row = with_retry_probe(args.env, args.rung, args.tasks, args.seeds[0])

@@ -291,6 +291,18 @@ def test_a_grown_cycle_reads_more_tasks_while_the_cycles_before_it_stay_as_relea
     assert cycles == [(1, 0, before), (2, 0, before), (3, 4, [(n, *own), (5, *extra), (4, tp.RECOVERY_SEED, True)])]
 
 
+def test_the_calibrated_object_arrange_f_phi_grows_from_its_five_cycles(monkeypatch):
+    monkeypatch.setenv("HIP_LITE_SCENE", "calibrated")
+    cfg = tp.classifier_config("object-arrange", "full")
+    tasks, first = tp.GROWN["object-arrange"]
+    assert (cfg.cycles, cfg.grown_tasks, cfg.grown_from) == (first, tasks, first)
+    before = tp._cycles_before(cfg)      # the five cycles it continues: pixel tokens, no grown data
+    assert before.cycles == tp.SCENE_TARGET_CYCLES["object-arrange"] == first - 1
+    assert before.grown_tasks == 0 and before.pixel_tokens and before.extra_tasks == cfg.extra_tasks
+    assert tp.classifier_config("object-arrange", "ci").grown_tasks == 0
+    assert tp.classifier_config("paint-block", "full").grown_tasks == 0
+
+
 def test_the_calibrated_f_phi_reads_the_refit_heads_extra_tasks(monkeypatch):
     monkeypatch.setenv("HIP_LITE_SCENE", "calibrated")
     extra = tp.classifier_config("paint-block", "full").extra_tasks

@@ -89,6 +89,10 @@ SCENE_TARGET_CYCLES = {"object-arrange": 5}
 # From its fifth cycle object-arrange's f_phi also reads the pixels (`pixel_tokens`): the frozen frame encoder's
 # tokens were trained to redraw frames, and the dirty target shows only as a few yellow pixels.
 PIXEL_TOKENS_FROM = {"object-arrange": 5}
+# Object-arrange's f_phi had learned its rows by heart after those five cycles (loss 0.16) and chose a valid first
+# subgoal on 70 % of unseen tasks' first rows: a sixth cycle reads D_classify grown to 12,000 more seen tasks
+# (`grown_tasks`: ~52,000 rows; the paper's D_classify has 82,000). Per domain: (extra tasks, first cycle reading them).
+GROWN = {"object-arrange": (12000, 6)}
 
 
 def classifier_config(env: str, scale: str, train_tasks: int | None = None) -> ClassifierConfig:
@@ -101,6 +105,9 @@ def classifier_config(env: str, scale: str, train_tasks: int | None = None) -> C
         full = replace(full, aux_weight=1.0, steps=SCENE_TARGET_STEPS[env], cycles=SCENE_TARGET_CYCLES.get(env, 1))
         if env in PIXEL_TOKENS_FROM:
             full = replace(full, pixel_tokens=True, pixel_tokens_from=PIXEL_TOKENS_FROM[env])
+        if env in GROWN:
+            grown_tasks, grown_from = GROWN[env]
+            full = replace(full, cycles=max(full.cycles, grown_from), grown_tasks=grown_tasks, grown_from=grown_from)
     cfg = full if get_scale(scale).name == "full" else replace(full, train_tasks=get_scale(scale).train_tasks,
                                                                  steps=100, batch_size=32, extra_tasks=0, cycles=1,
                                                                  pixel_tokens_from=1, grown_tasks=0, grown_from=1,

@@ -242,4 +242,4 @@ def test_a_rung_records_f_phi_s_choices_on_held_out_rows_of_unseen_and_unused_se
     assert asked == [(50, 0, "unseen"), (100, ladder.VALIDATION_SEED, "seen")]   # no training set draws these
     assert "failures" not in selection["unseen"] and selection["held-out seen"]["scene"] == {"dirty": "seen"}
     assert ladder.selection_lines([{"name": "grown", "selection": selection}])[0] == (
-        "  rung 'grown', unseen rows (200): valid next step 75.0% (the oracle's own 50.0%), on tasks' first rows 62.5%")
+        "  rung 'grown', unseen rows (200): valid next step 75.0% (exactly the oracle's 50.0%), on tasks' first rows 62.5%")

@@ -74,6 +74,9 @@ RUNGS = (
                                        "convolutions trained with it, started at zero (the dirty target shows only as a few "
                                        "yellow pixels)",
          env="object-arrange", task_level=True),
+    Rung("grown f_phi data", "calibrated", "f_phi trains a sixth cycle on the rows of 12,000 more seen tasks (~52,000 rows; "
+                                           "after five cycles it had learned its 16,000 by heart, loss 0.16)",
+         env="object-arrange", task_level=True),
 )
 # what a task-level rung keeps of the rung before it
 PLAN_FIELDS = ("plan_success", "outcomes", "pick_error_cm", "place_error_cm", "seconds_per_plan", "cases",
@@ -364,7 +367,7 @@ def selection_lines(rows: list[dict]) -> list[str]:
     for row in rows:
         for name, r in (row.get("selection") or {}).items():
             lines.append(f"  rung '{row['name']}', {name} rows ({r['rows']}): valid next step {r['accuracy_lm_valid']:.1%}"
-                         f" (the oracle's own {r['accuracy_lm']:.1%}), on tasks' first rows {r['first_rows_lm_valid']:.1%}")
+                         f" (exactly the oracle's {r['accuracy_lm']:.1%}), on tasks' first rows {r['first_rows_lm_valid']:.1%}")
     return lines
 
 

@@ -62,7 +62,8 @@ def test_only_the_video_model_flushes_denormal_floats():
     probe = ("import importlib, sys, torch; importlib.import_module(sys.argv[1]); "
              "print((torch.tensor([1e-39]) * 1.0).item() == 0.0)")
     for module, flushes in [("hip_lite.models", False), ("hip_lite.planners", False), ("hip_lite.report.results", False),
-                            ("hip_lite.report.visualize", False), ("hip_lite.task.subgoal_classifier", False),
+                            ("hip_lite.report.visualize", False), ("hip_lite.report.ladder", False),
+                            ("hip_lite.task.subgoal_classifier", False),
                             ("hip_lite.action.inverse_dynamics", False), ("hip_lite.planners.policies", False),
                             ("hip_lite.visual.noise_model", True)]:
         out = subprocess.run([sys.executable, "-c", probe, module], capture_output=True, text=True, check=True)

@@ -226,20 +226,20 @@ def test_plan_success_splits_by_what_each_subgoal_moves_and_a_rung_takes_the_spl
 def test_a_rung_records_f_phi_s_choices_on_held_out_rows_of_unseen_and_unused_seen_tasks(monkeypatch):
     from types import SimpleNamespace
 
-    from hip_lite.envs import datasets
     from hip_lite.report import ladder
     from hip_lite.task import language, subgoal_classifier as tp
+    from hip_lite.visual.grounding_refit import VALIDATION_SEED
 
     asked = []
     monkeypatch.setattr(language, "load_released", lambda: "lm")
     monkeypatch.setattr(tp, "load_released", lambda env, lm: SimpleNamespace(scene=object()))
     monkeypatch.setattr(tp.TextFeatures, "of", classmethod(lambda cls, model, lm: "text"))
-    monkeypatch.setattr(datasets, "load_dataset", lambda env, n, seed, split: asked.append((n, seed, split)) or split)
+    monkeypatch.setattr(ladder, "load_dataset", lambda env, n, seed, split: asked.append((n, seed, split)) or split)
     monkeypatch.setattr(tp, "evaluate_selection", lambda model, text, proposer, data, M, seed: {
         "rows": 200, "accuracy_lm": 0.5, "accuracy_lm_valid": 0.75, "first_rows_lm_valid": 0.625, "failures": [1]})
     monkeypatch.setattr(tp, "scene_readings", lambda model, text, data: {"dirty": data})
     selection = ladder.f_phi_selection("object-arrange")
-    assert asked == [(50, 0, "unseen"), (100, ladder.VALIDATION_SEED, "seen")]   # no training set draws these
+    assert asked == [(50, 0, "unseen"), (100, VALIDATION_SEED, "seen")]   # no training set draws these
     assert "failures" not in selection["unseen"] and selection["held-out seen"]["scene"] == {"dirty": "seen"}
     assert ladder.selection_lines([{"name": "grown", "selection": selection}])[0] == (
         "  rung 'grown', unseen rows (200): valid next step 75.0% (exactly the oracle's 50.0%), on tasks' first rows 62.5%")

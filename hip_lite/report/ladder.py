@@ -30,11 +30,13 @@ import numpy as np
 from hip_lite.core.figures import load_result, save_result
 from hip_lite.core.scene import SCENE_ENV_VAR, active_scene, run_in_scene
 from hip_lite.envs import domain_settings, get_domain
+from hip_lite.envs.datasets import load_dataset
 from hip_lite.report import runtime
 from hip_lite.planners import make_planner
 from hip_lite.planners.diagnosis import retry_probe
 from hip_lite.planners.evaluation import choice_kinds, completion_after, evaluate
-from hip_lite.visual.grounding_refit import VALIDATION_SEED
+from hip_lite.task import language, subgoal_classifier as tp
+from hip_lite.task.proposer import LMProposer
 
 LOOP_PLANNERS = ("hip", "hip-oracle-subgoals")
 # the released models a domain's HiP reads, by weights name (the language model is shared by the domains)
@@ -339,21 +341,20 @@ def success_by_subject_lines(env: str, rows: list[dict], worst: int = 6) -> list
     return lines
 
 
-# the held-out rows f_phi's choices are scored on: (tasks, seed, split); the seen tasks are those the refit head is
-# validated on, drawn apart from every training set's
-SELECTION_ROWS = {"unseen": (50, 0, "unseen"), "held-out seen": (100, VALIDATION_SEED, "seen")}
+def selection_rows() -> dict:
+    """The held-out rows f_phi's choices are scored on, as (tasks, seed, split): 50 unseen tasks, and the 100 seen
+    tasks the refit head is validated on, drawn apart from every training set's."""
+    from hip_lite.visual.grounding_refit import VALIDATION_SEED   # lazy, as in `_released_plans`: the video model
+    return {"unseen": (50, 0, "unseen"), "held-out seen": (100, VALIDATION_SEED, "seen")}
 
 
 def f_phi_selection(env: str) -> dict:
-    """The released f_phi on `SELECTION_ROWS`: its choices with the LM's candidates, as HiP makes them
+    """The released f_phi on `selection_rows()`: its choices with the LM's candidates, as HiP makes them
     (`subgoal_classifier.evaluate_selection`), and its scene head's readings (`scene_readings`)."""
-    from hip_lite.envs.datasets import load_dataset
-    from hip_lite.task import language, subgoal_classifier as tp
-    from hip_lite.task.proposer import LMProposer
     lm = language.load_released()
     model = tp.load_released(env, lm)
     text, out = tp.TextFeatures.of(model, lm), {}
-    for name, (tasks, seed, split) in SELECTION_ROWS.items():
+    for name, (tasks, seed, split) in selection_rows().items():
         data = load_dataset(env, tasks, seed=seed, split=split)
         chosen = tp.evaluate_selection(model, text, LMProposer(lm, env), data, get_domain(env).num_candidates, seed)
         out[name] = {**{k: v for k, v in chosen.items() if k != "failures"},

@@ -52,33 +52,36 @@ class Rung:
     env: str | None = None       # the one domain the change is made in (None: every domain)
     task_level: bool = False     # it changes f_phi alone: plan success and the oracle-subgoal loop, which never read
                                  # f_phi, are the rung before's (`measure`)
+    retrains: bool = False       # every model trained anew for it (its training minutes all count: `added_minutes`)
+    scales: bool = False         # more data or more training of the same models, not a change of design (`cost_lines`)
 
 
 RUNGS = (
     Rung("released", "legacy", "the first release: legacy scene, 1,000 training tasks, refit pick / place head"),
     Rung("compliant cup", "compliant", "the suction cup engages a surface up to 2.5 cm under its face (same models)"),
-    Rung("larger objects", "calibrated", "objects 1.25x larger, tolerances in proportion; every model retrained"),
+    Rung("larger objects", "calibrated", "objects 1.25x larger, tolerances in proportion; every model retrained",
+         retrains=True),
     Rung("sub-cell maps", "calibrated", "the pick / place head fitted to where in its cell each point is, not the cell"),
     Rung("maps in training", "calibrated", "the video model trained on reading the demonstrations' own sub-cell maps"),
     Rung("point maps", "calibrated", "the planner reads the head's maps as the sub-cell map of the point each names"),
     Rung("wider head", "calibrated", "the pick / place head's keys see 65 pixels, the whole brown box (was 17)"),
-    Rung("more f_phi data", "calibrated", "f_phi trained on the rows of 4,000 seen tasks (was 1,000)"),
+    Rung("more f_phi data", "calibrated", "f_phi trained on the rows of 4,000 seen tasks (was 1,000)", scales=True),
     Rung("scene targets", "calibrated", "f_phi also learns what the scene shows: which colours stand as blocks and bowls "
                                         "(paint-block), which objects are in the brown box and which are dirty (object-arrange)"),
     Rung("own statistics", "calibrated", "p_psi and the video model normalise with their own training data's statistics "
                                          "(started from legacy releases, they had kept the legacy scene's)"),
     Rung("second f_phi cycle", "calibrated", "f_phi trains a second cycle of 3,000 steps from its first's weights (its "
-                                             "loss was still falling)", env="object-arrange", task_level=True),
+                                             "loss was still falling)", env="object-arrange", task_level=True, scales=True),
     Rung("four f_phi cycles", "calibrated", "f_phi trains two more cycles of 3,000 steps, each from the last one's weights "
                                             "(its loss still fell: 0.84 after the second, 0.46 after the third)",
-         env="object-arrange", task_level=True),
+         env="object-arrange", task_level=True, scales=True),
     Rung("pixel tokens", "calibrated", "f_phi trains a fifth cycle with its image tokens also reading the pixels through "
                                        "convolutions trained with it, started at zero (the dirty target shows only as a few "
                                        "yellow pixels)",
          env="object-arrange", task_level=True),
     Rung("grown f_phi data", "calibrated", "f_phi trains a sixth cycle on the rows of 12,000 more seen tasks (~52,000 rows; "
                                            "after five cycles it had learned its 16,000 by heart, loss 0.16)",
-         env="object-arrange", task_level=True),
+         env="object-arrange", task_level=True, scales=True),
 )
 # what a task-level rung keeps of the rung before it
 PLAN_FIELDS = ("plan_success", "outcomes", "pick_error_cm", "place_error_cm", "seconds_per_plan", "cases",
@@ -231,6 +234,67 @@ def ladder_lines(env: str, rows: list[dict]) -> list[str]:
             lines.append(f"  {r.name:<18}not on its own: in the models of rung '{together}', measured with it")
         else:
             lines.append(f"  {r.name:<18}not measured yet: python -m hip_lite.report.ladder --env {env} --rung '{r.name}'")
+    return lines
+
+
+def added_minutes(before: dict, after: dict, anew: bool = False) -> float:
+    """Training minutes a rung's models added to the rung before's: a model trained on, the minutes it added; one
+    trained anew (its record restarted: fewer minutes than before, or every model of a rung that `retrains`),
+    all of its own."""
+    added = 0.0
+    for name, minutes in after.items():
+        was = before.get(name)
+        if minutes is not None and minutes != was:
+            added += minutes if anew or was is None or minutes < was else minutes - was
+    return added
+
+
+def rung_costs(env: str, rows: list[dict]) -> list[dict]:
+    """Each measured rung after the first: the points (of %) it moved hip and hip with oracle subgoals, mean over
+    its seeds; the training minutes its models added (`added_minutes`; data generation not counted); whether it
+    changed f_phi alone (the task level) and whether it is more data or training of the same models (`scales`)."""
+    names = [r.name for r in rungs_of(env)]
+    out = []
+    for before, after in zip(rows, rows[1:]):
+        b, a = rung_summary(before), rung_summary(after)
+        between = rungs_of(env)[names.index(before["name"]) + 1:names.index(after["name"]) + 1]
+        changed = [m for m, minutes in after["training_minutes"].items() if minutes != before["training_minutes"].get(m)]
+        span = a["rung"] if len(between) == 1 else f"{between[0].name} .. {a['rung']}"   # rungs measured together
+        out.append({"rung": span, "hip": a["hip"] - b["hip"],
+                    "oracle subgoals": a["hip-oracle-subgoals"] - b["hip-oracle-subgoals"],
+                    "minutes": added_minutes(before["training_minutes"], after["training_minutes"],
+                                             anew=any(r.retrains for r in between)),
+                    "task_level": bool(changed) and all(m.startswith("subgoal_classifier") for m in changed),
+                    "scales": all(r.scales for r in between)})
+    return out
+
+
+def cost_lines(env: str, rows: list[dict]) -> list[str]:
+    """What each rung's points cost in training minutes (per point of the level it changed: hip for f_phi, hip
+    with oracle subgoals for the rest), and the points left to the paper per level, with what they would cost if
+    every further point came at the rate of that level's last rung of more data or training (`Rung.scales`): an
+    extrapolation, and a hopeful one, since returns fall as a model nears what its data can teach. The task
+    level's points are those f_phi still loses (hip with oracle subgoals minus hip); the video and action levels',
+    those HiP with oracle subgoals lacks of the paper's."""
+    lines = [f"  {'rung':<36}{'hip':>8}{'oracle subgoals':>17}{'training min added':>20}{'min per point':>15}"]
+    costs = rung_costs(env, rows)
+    for c in costs:
+        gain = c["hip"] if c["task_level"] else c["oracle subgoals"]
+        per = f"{c['minutes'] / gain:.1f}" if gain > 0 else "-"
+        lines.append(f"  {c['rung']:<36}{c['hip']:>+7.1f} {c['oracle subgoals']:>+15.1f} {c['minutes']:>19.0f}{per:>15}")
+    if not costs:
+        return lines
+    last, paper = rung_summary(rows[-1]), domain_settings(env).paper_success[("hip-oracle-subgoals", "unseen")][0]
+    levels = (("task level (f_phi)", True, "hip", last["hip-oracle-subgoals"] - last["hip"]),
+              ("video and action levels", False, "oracle subgoals", paper - last["hip-oracle-subgoals"]))
+    for level, task_level, key, left in levels:
+        paid = [c for c in costs if c["task_level"] == task_level and c["scales"] and c["minutes"] > 0 and c[key] > 0]
+        if paid:
+            rate = paid[-1]["minutes"] / paid[-1][key]
+            cost = f"at rung '{paid[-1]['rung']}''s rate ({rate:.1f} min a point) ~{left * rate:.0f} training minutes"
+        else:
+            cost = "no rung of more data or training has raised this level yet"
+        lines.append(f"  left at the {level}: {max(left, 0):.1f} points; {cost}")
     return lines
 
 

@@ -29,8 +29,10 @@ import numpy as np
 import torch
 from torch import nn
 from torch.nn import functional as F
+from tqdm.auto import tqdm
 
 from hip_lite.core.cache import ArtifactCache
+from hip_lite.core.parallel import progress_enabled
 from hip_lite.core.release import TrainedModel
 from hip_lite.core.scales import FRAMES_PER_SUBGOAL, get_scale
 from hip_lite.core.scene import calibrated
@@ -261,8 +263,10 @@ def encode_video_dataset(autoencoder: TriplaneAutoencoder, env: str, train_tasks
     if hit is not None:
         return hit
     videos, subgoals = load_clips(env, train_tasks, seed, recovery, workers, cache).video()
+    starts = tqdm(range(0, len(videos), ENCODE_CHUNK), desc=f"encoding {len(videos)} clips of {env}", leave=False,
+                  disable=not progress_enabled() or len(videos) <= ENCODE_CHUNK)
     parts = [(autoencoder.encode_numpy(chunk), autoencoder.encode_numpy(tiled_first_frames(chunk)))
-             for chunk in (np.asarray(videos[i:i + ENCODE_CHUNK]) for i in range(0, len(videos), ENCODE_CHUNK))]
+             for chunk in (np.asarray(videos[i:i + ENCODE_CHUNK]) for i in starts)]
     z = torch.cat([zc for zc, _ in parts])
     latents = {"z": z, "first": torch.cat([fc for _, fc in parts]), "subgoals": list(subgoals),
                "mean": z.mean(dim=(0, 2, 3), keepdim=True), "std": z.std(dim=(0, 2, 3), keepdim=True)}

@@ -198,6 +198,17 @@ def test_completion_after_counts_each_plan_by_the_one_before_it():
                                          "after a failed plan": (1, 2)}
 
 
+def test_choice_kinds_split_by_what_came_before_each_choice():
+    from hip_lite.planners.evaluation import AFTER, choice_kinds
+    # plans: first (valid, done), after a completed (invalid), after a failed (valid, not done), after a failed (valid, done)
+    reports = [{"results": [{"completed": [True, False, False, True], "valid": [True, False, True, True]}]}]
+    split = {k: choice_kinds(reports, k) for k in AFTER}
+    assert split["first plan"] == {"valid, completed": 1, "valid, not completed": 0, "not a valid next step": 0}
+    assert split["after a completed plan"] == {"valid, completed": 0, "valid, not completed": 0, "not a valid next step": 1}
+    assert split["after a failed plan"] == {"valid, completed": 1, "valid, not completed": 1, "not a valid next step": 0}
+    assert {k: sum(s[k] for s in split.values()) for k in split["first plan"]} == choice_kinds(reports)
+
+
 def test_committed_hip_summary_is_in_percent_beside_the_papers_numbers(monkeypatch):
     result = {"success": {"hip": {"seen": [0.9, 1.0, 0.8], "unseen": [0.5, 0.5, 0.5]},
                           "hip-no-refinement": {"unseen": [0.1, 0.2, 0.3]}}, "failure_causes": {}}

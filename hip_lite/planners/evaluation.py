@@ -70,36 +70,43 @@ def do_nothing_success(env: str, split: str, tasks: int, seed: int = 0) -> float
     return float(np.mean(scores)) if scores else 0.0
 
 
+AFTER = ("first plan", "after a completed plan", "after a failed plan")
+
+
+def what_came_before(row: dict) -> list[str]:
+    """For each executed plan of an episode's result row, what came before it (one of `AFTER`)."""
+    return [AFTER[0 if i == 0 else 1 if row["completed"][i - 1] else 2] for i in range(len(row["completed"]))]
+
+
 def completion_after(reports) -> dict:
     """How often an executed plan completed its subgoal, by what came before it in its episode: the task's
     first plan, a plan after a completed one, a plan after a failed one; (completed, plans) each, summed
     over `evaluate` reports. Notebook 03 measures plans from the states the oracle reaches; this shows
     what the closed loop's own states do to them."""
-    counts = {"first plan": [0, 0], "after a completed plan": [0, 0], "after a failed plan": [0, 0]}
+    counts = {k: [0, 0] for k in AFTER}
     for report in reports:
         for row in report["results"]:
-            before = [None] + row["completed"][:-1]
-            for done, previous in zip(row["completed"], before):
-                key = ("first plan" if previous is None
-                       else "after a completed plan" if previous else "after a failed plan")
-                counts[key][0] += int(done)
-                counts[key][1] += 1
+            for done, before in zip(row["completed"], what_came_before(row)):
+                counts[before][0] += int(done)
+                counts[before][1] += 1
     return {k: tuple(v) for k, v in counts.items()}
 
 
 CHOICE_KINDS = ("valid, completed", "valid, not completed", "not a valid next step")
 
 
-def choice_kinds(reports) -> dict:
+def choice_kinds(reports, after: str | None = None) -> dict:
     """Where a closed loop's subgoal budget went, summed over `evaluate(..., judge=True)` reports: its choices
     that were a valid next step and whose plan completed them, those whose plan did not, and the choices that
     were not a valid next step (on object-arrange: the dirty object sent straight to the brown box, a clean one
-    to the blue box). `completion_after` counts plans alone; this tells the task level's misses from them."""
+    to the blue box). `completion_after` counts plans alone; this tells the task level's misses from them.
+    With `after` (one of `AFTER`), only the choices made there: after a failed plan, the scene a failure left."""
     counts = dict.fromkeys(CHOICE_KINDS, 0)
     for report in reports:
         for row in report["results"]:
-            for valid, done in zip(row["valid"], row["completed"]):
-                counts[CHOICE_KINDS[0 if valid and done else 1 if valid else 2]] += 1
+            for valid, done, before in zip(row["valid"], row["completed"], what_came_before(row)):
+                if after in (None, before):
+                    counts[CHOICE_KINDS[0 if valid and done else 1 if valid else 2]] += 1
     return counts
 
 

@@ -34,7 +34,7 @@ from hip_lite.envs.datasets import load_dataset
 from hip_lite.report import runtime
 from hip_lite.planners import make_planner
 from hip_lite.planners.diagnosis import retry_probe
-from hip_lite.planners.evaluation import choice_kinds, completion_after, evaluate
+from hip_lite.planners.evaluation import AFTER, choice_kinds, completion_after, evaluate
 from hip_lite.task import language, subgoal_classifier as tp
 from hip_lite.task.proposer import LMProposer
 
@@ -82,6 +82,9 @@ RUNGS = (
     Rung("grown f_phi data", "calibrated", "f_phi trains a sixth cycle on the rows of 12,000 more seen tasks (~52,000 rows; "
                                            "after five cycles it had learned its 16,000 by heart, loss 0.16)",
          env="object-arrange", task_level=True, scales=True),
+    Rung("grown video data", "calibrated", "the video model trains on from its release on D_video grown by the clips "
+                                           "of 6,000 more seen tasks (~28,000 clips; was 3,987)",
+         env="object-arrange", scales=True),
 )
 # what a task-level rung keeps of the rung before it
 PLAN_FIELDS = ("plan_success", "outcomes", "pick_error_cm", "place_error_cm", "seconds_per_plan", "cases",
@@ -150,7 +153,8 @@ def closed_loop(env: str, tasks: int, seeds, workers: int = 1, planners=LOOP_PLA
         reports = [evaluate(env, planner, "unseen", tasks, seed=s, scale="full", workers=workers, progress=True,
                             judge=True) for s in seeds]
         out[planner] = {"success": [r["success_rate"] for r in reports], "progress": [r["progress_rate"] for r in reports],
-                        "completion_after": completion_after(reports), "choices": choice_kinds(reports)}
+                        "completion_after": completion_after(reports), "choices": choice_kinds(reports),
+                        "choices_after": {k: choice_kinds(reports, k) for k in AFTER}}
     return out
 
 
@@ -307,6 +311,8 @@ def choice_lines(rows: list[dict]) -> list[str]:
             total = sum(kinds.values())
             lines.append(f"  rung '{row['name']}', hip's {total} choices: "
                          + "; ".join(f"{k} {n} ({n / total:.0%})" for k, n in kinds.items()))
+        for before, some in row["loop"]["hip"].get("choices_after", {}).items():   # recorded since 'grown video data'
+            lines.append(f"    {before} ({sum(some.values())}): " + "; ".join(f"{k} {n}" for k, n in some.items()))
     return lines
 
 
@@ -451,6 +457,9 @@ def with_seeds(env: str, name: str, seeds, workers: int = 1) -> dict:
                                     for k, done in loop["completion_after"].items()}
         if "choices" in loop:       # a rung measured before choices were judged keeps none
             loop["choices"] = {k: n + more["choices"][k] for k, n in loop["choices"].items()}
+        if "choices_after" in loop:
+            loop["choices_after"] = {before: {k: n + more["choices_after"][before][k] for k, n in kinds.items()}
+                                     for before, kinds in loop["choices_after"].items()}
     return {**row, "seeds": row["seeds"] + new, "seconds": round(row["seconds"] + time.time() - began, 1)}
 
 

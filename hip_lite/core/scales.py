@@ -18,7 +18,7 @@ class NotebookSizes:
     mc_samples: int              # 01: Monte Carlo plans per goal and M
     heldout_tasks: int           # 02: unseen tasks per domain for the held-out D_classify
     coverage_rows: int           # 02: held-out rows per domain of the proposer's decoding comparison
-    sweep_tasks: int             # 02: the smaller training set of f_phi's accuracy-vs-data curve
+    sweep_tasks: tuple[int, ...]  # 02: the smaller training sets of f_phi's accuracy-vs-data curve (then train_tasks)
     elbo_rows: int               # 02: held-out rows the ELBO comparator chooses on, given the true trajectory
     elbo_generated_rows: int     # 02: held-out rows it chooses on by generated videos (M plans per row)
     plan_tasks: int              # 03: unseen tasks whose every subgoal is a test case
@@ -48,13 +48,13 @@ class Scale:
 
 SCALES = {
     "ci": Scale(name="ci", train_tasks=16, eval_tasks=4, eval_seeds=(0,), sizes=NotebookSizes(
-        tolerance_tasks=2, mc_samples=2_000, heldout_tasks=15, coverage_rows=20, sweep_tasks=8, elbo_rows=16,
+        tolerance_tasks=2, mc_samples=2_000, heldout_tasks=15, coverage_rows=20, sweep_tasks=(8,), elbo_rows=16,
         elbo_generated_rows=4, plan_tasks=6, sweep_cases=4,
         trained_encoders=("resnet",), replay_tasks=4, domain_replay_tasks=1, splits=("unseen",), ablations=(),
         one_seed=True, diagnosis_tasks=2, other_domains=True, runtime_tasks=1, ddim_steps=(5, 25),
         runtime_plan_tasks=1)),
     "full": Scale(name="full", train_tasks=1000, eval_tasks=50, eval_seeds=(0, 1, 2), dataset_workers=2, sizes=NotebookSizes(
-        tolerance_tasks=20, mc_samples=20_000, heldout_tasks=300, coverage_rows=40, sweep_tasks=125, elbo_rows=400,
+        tolerance_tasks=20, mc_samples=20_000, heldout_tasks=300, coverage_rows=40, sweep_tasks=(125, 350), elbo_rows=400,
         elbo_generated_rows=100, plan_tasks=50, sweep_cases=100,
         trained_encoders=("resnet", "vit"), replay_tasks=50, domain_replay_tasks=50, splits=("seen", "unseen"),
         ablations=("hip-no-visual-refinement", "hip-no-refinement"), one_seed=False, diagnosis_tasks=50,

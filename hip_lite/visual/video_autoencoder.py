@@ -263,6 +263,7 @@ def encode_video_dataset(autoencoder: TriplaneAutoencoder, env: str, train_tasks
     if hit is not None:
         return hit
     videos, subgoals = load_clips(env, train_tasks, seed, recovery, workers, cache).video()
+    # 24,000 clips took ~30 min on 2 cores shared with other work (object-arrange's grown D_video)
     starts = tqdm(range(0, len(videos), ENCODE_CHUNK), desc=f"encoding {len(videos)} clips of {env}", leave=False,
                   disable=not progress_enabled() or len(videos) <= ENCODE_CHUNK)
     parts = [(autoencoder.encode_numpy(chunk), autoencoder.encode_numpy(tiled_first_frames(chunk)))

@@ -76,11 +76,16 @@ _LATER_FIELDS = {"grounding_heads": 0, "grounding_weight": 1.0}
 _DEFAULT_OMITTED = {"condition": "subgoal", "map_labels": "own", "extra_tasks": 0, "recovery_tasks": 0}
 
 
+# D_video grown towards the paper's 100,000 clips, per calibrated domain: this many more seen tasks (seed
+# `envs.EXTRA_SEED`, the same tasks f_phi's grown cycle reads), trained on from the release without them
+GROWN_TASKS = {"object-arrange": 6000}
+
+
 def diffusion_config(env: str, scale: str) -> DiffusionConfig:
     """`full` (the domain's step budget: `envs.SETTINGS`) or `ci` (a tiny net for 100 steps)."""
     full = DiffusionConfig(env=env, **domain_settings(env).diffusion)
     if calibrated(env):   # trained on from the release that read its own head's maps (`_from_own_maps`)
-        full = replace(full, map_labels="bilinear")
+        full = replace(full, map_labels="bilinear", extra_tasks=GROWN_TASKS.get(env, 0))
     if get_scale(scale).name == "full":
         return full
     # ci: a tiny net for 100 steps; lr 1e-3 so that its loss visibly falls in that time (at 3e-4 it

@@ -127,20 +127,20 @@ def test_the_ladder_keeps_its_rungs_in_ladder_order_and_sums_what_they_cost(tmp_
 
 
 def test_the_ladder_prices_each_rung_and_what_is_left_by_the_level_it_changed():
-    from hip_lite.report import ladder
+    from hip_lite.report import ladder_costs
 
     def row(name, hip, oracle, minutes):
         return {"name": name, "change": "-", "plan_success": 0.8, "scene": "calibrated", "training_minutes": minutes,
                 "loop": {"hip": {"success": [hip]}, "hip-oracle-subgoals": {"success": [oracle]}}}
     # trained on: the minutes added; trained anew (fewer minutes, or a rung that retrains all): all its own
-    assert ladder.added_minutes({"a": 10.0, "b": 50.0}, {"a": 16.0, "b": 20.0, "c": None}) == 26.0
-    assert ladder.added_minutes({"a": 10.0}, {"a": 16.0}, anew=True) == 16.0
+    assert ladder_costs.added_minutes({"a": 10.0, "b": 50.0}, {"a": 16.0, "b": 20.0, "c": None}) == 26.0
+    assert ladder_costs.added_minutes({"a": 10.0}, {"a": 16.0}, anew=True) == 16.0
     rows = [row("point maps", 0.16, 0.42, {"video_diffusion-x": 100.0, "subgoal_classifier-x": 10.0}),
             row("wider head", 0.22, 0.62, {"video_diffusion-x": 100.0, "subgoal_classifier-x": 10.0}),
             row("more f_phi data", 0.30, 0.62, {"video_diffusion-x": 100.0, "subgoal_classifier-x": 18.0})]
-    costs = ladder.rung_costs("paint-block", rows)
+    costs = ladder_costs.rung_costs("paint-block", rows)
     assert [(c["task_level"], c["scales"], c["minutes"]) for c in costs] == [(False, False, 0.0), (True, True, 8.0)]
-    lines = ladder.cost_lines("paint-block", rows)
+    lines = ladder_costs.cost_lines("paint-block", rows)
     assert lines[2].split()[-1] == "1.0"             # 8 minutes for 8 points of hip, the level f_phi changes
     # what is left: f_phi loses 62 - 30 = 32 points (at 1 minute a point); the video level lacks 79.6 - 62
     assert "task level (f_phi): 32.0 points" in lines[3] and "~32 training minutes" in lines[3]

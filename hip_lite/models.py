@@ -38,6 +38,13 @@ def _inverse_dynamics(encoder: str):
     return entry
 
 
+def _mae_vit(env: str, scale: str) -> tuple[TrainedModel, tuple]:
+    """The inverse dynamics' ViT pretrained by masked autoencoding on the corpus: one for every domain."""
+    from hip_lite.action import pretraining   # lazy: this level only (above)
+
+    return pretraining.MODEL, ()
+
+
 def _video_autoencoder(env: str, scale: str) -> tuple[TrainedModel, tuple]:
     from hip_lite.visual import video_autoencoder   # lazy: this level only (above)
 
@@ -125,6 +132,7 @@ TRAINABLE = {
     "subgoal-classifier": _subgoal_classifier,
     "inverse-dynamics-resnet": _inverse_dynamics("resnet"),
     "inverse-dynamics-vit": _inverse_dynamics("vit"),
+    "mae-vit": _mae_vit,                                 # the VC-1 stand-in: a ViT pretrained on the corpus
     "video-autoencoder": _video_autoencoder,             # train before the three below: they read its latents
     "video-diffusion": _video_diffusion,
     "grounding-refit": _grounding_refit,                 # pick / place maps refit alone on more demonstrations

@@ -1,8 +1,7 @@
 """Image encoders for 48x64 observations: a small ResNet and a small ViT behind one interface.
 
 Both map uint8 (B, H, W, 3) images to (B, feature_dim) features. `load_init` is the hook for a
-pretrained initialisation (the MAE-pretrained ViT, the VC-1 proxy, arrives with the pretraining
-notebook).
+pretrained initialisation (the MAE-pretrained ViT of `action.pretraining`, our VC-1 stand-in).
 """
 from __future__ import annotations
 
@@ -76,11 +75,18 @@ class SmallViT(nn.Module):
         self.norm = nn.LayerNorm(dim)
         self.head = nn.Sequential(nn.Linear(dim, cfg.feature_dim), nn.SiLU())
 
+    def patch_tokens(self, images: torch.Tensor) -> torch.Tensor:
+        """(B, patches, dim): each patch embedded, with its position (masked autoencoding keeps a subset)."""
+        return self.patchify(to_float_images(images)).flatten(2).transpose(1, 2) + self.pos[:, 1:]
+
+    def encode(self, patch_tokens: torch.Tensor) -> torch.Tensor:
+        """(B, 1 + n, dim): the CLS token and any n patch tokens after the transformer."""
+        cls = (self.cls + self.pos[:, :1]).expand(len(patch_tokens), -1, -1)
+        return self.norm(self.blocks(torch.cat([cls, patch_tokens], dim=1)))
+
     def tokens(self, images: torch.Tensor) -> torch.Tensor:
         """(B, 1 + patches, dim) after the transformer."""
-        x = self.patchify(to_float_images(images)).flatten(2).transpose(1, 2)
-        x = torch.cat([self.cls.expand(len(x), -1, -1), x], dim=1) + self.pos
-        return self.norm(self.blocks(x))
+        return self.encode(self.patch_tokens(images))
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         return self.head(self.tokens(images)[:, 0])

@@ -18,7 +18,7 @@ from hip_lite.core.release import TrainedModel
 from hip_lite.core.scales import get_scale
 from hip_lite.core.scene import calibrated
 from hip_lite.core.training import TrainResult, train_resumable
-from hip_lite.core.weights import load_weights
+from hip_lite.core.weights import fingerprint, load_weights
 from hip_lite.envs.datasets import OracleDataset, load_dataset
 from hip_lite.envs.robot import N_JOINTS, STATE_DIM, actions_from_states
 
@@ -37,7 +37,8 @@ class InverseDynamicsConfig:
     lr: float = 3e-4
     weight_decay: float = 0.01
     seed: int = 0
-    init_from: str | None = None  # released-weights name of a pretrained encoder (the VC-1 proxy hook)
+    init_from: str | None = None  # released-weights name of a pretrained encoder (`action.pretraining.WEIGHTS`)
+    train_clips: int | None = None  # the first this many clips of D_inv (the pretraining study's sizes); None: all
 
 
 def inverse_dynamics_config(env: str, encoder: str, scale: str) -> InverseDynamicsConfig:
@@ -83,16 +84,21 @@ class InverseDynamics(nn.Module):
 
 
 def train_inverse_dynamics(cfg: InverseDynamicsConfig, minutes: float | None = None, workers: int = 1,
-                           cache: ArtifactCache | None = None) -> TrainResult:
-    """Train (or resume, or load from the cache) p_psi on D_inv of `cfg.train_tasks` seen tasks."""
+                           cache: ArtifactCache | None = None, init_state: dict | None = None) -> TrainResult:
+    """Train (or resume, or load from the cache) p_psi on D_inv of `cfg.train_tasks` seen tasks (`train_clips`
+    of their clips where set). Its encoder starts from the pretrained model `cfg.init_from` names: its release,
+    or `init_state` (e.g. a ci-scale run of it)."""
     torch.manual_seed(cfg.seed)
     model = InverseDynamics(cfg)
     if cfg.init_from:
-        load_init(model.encoder, {k.removeprefix("encoder."): v for k, v in load_weights(cfg.init_from, None).items()})
+        init_state = load_weights(cfg.init_from, None) if init_state is None else init_state
+        load_init(model.encoder, {k.removeprefix("encoder."): v for k, v in init_state.items()
+                                  if k.startswith("encoder.")})   # an MAE's decoder is left behind
+    identity = _identity(cfg, init_state)
 
     def make_loss(net):
-        frames, states = load_dataset(cfg.env, cfg.train_tasks, seed=cfg.seed, workers=workers,
-                                      cache=cache).inverse_dynamics()
+        data = load_dataset(cfg.env, cfg.train_tasks, seed=cfg.seed, workers=workers, cache=cache)
+        frames, states = (data if cfg.train_clips is None else data.head(cfg.train_clips)).inverse_dynamics()
         net.state_mean.copy_(torch.from_numpy(states.mean(0)).float())
         net.state_std.copy_(torch.from_numpy(states.std(0) + 1e-3).float())
         frames_t = torch.from_numpy(frames)
@@ -103,15 +109,26 @@ def train_inverse_dynamics(cfg: InverseDynamicsConfig, minutes: float | None = N
             return nn.functional.mse_loss(net(frames_t[idx]), target[idx])
         return loss_fn
 
-    return train_resumable("inverse_dynamics", asdict(cfg), CODE_VERSION, model, make_loss, cfg.steps,
+    return train_resumable("inverse_dynamics", identity, CODE_VERSION, model, make_loss, cfg.steps,
                            cfg.lr, cfg.weight_decay, cfg.seed, minutes, cache,
-                           warm_start=MODELS[cfg.encoder.kind].warm_start(asdict(cfg), cfg.env))
+                           warm_start=MODELS[cfg.encoder.kind].warm_start(identity, cfg.env))
+
+
+def _identity(cfg: InverseDynamicsConfig, init_state: dict | None = None) -> dict:
+    """What a run and a release are keyed by: the config (`train_clips` only where set: the releases predate
+    it), and the weights a pretrained start read (a re-trained encoder is another start)."""
+    identity = asdict(cfg)
+    if cfg.train_clips is None:
+        del identity["train_clips"]
+    if cfg.init_from:
+        identity["init_weights"] = fingerprint(load_weights(cfg.init_from, None) if init_state is None else init_state)
+    return identity
 
 
 def _declared(encoder: str) -> TrainedModel:
     return TrainedModel(f"inverse-dynamics-{encoder}", f"inverse_dynamics-{{env}}-{encoder}",
                         config=lambda env, scale: inverse_dynamics_config(env, encoder, scale), build=InverseDynamics,
-                        identity=lambda cfg, model: asdict(cfg), train=train_inverse_dynamics,
+                        identity=lambda cfg, model: _identity(cfg), train=train_inverse_dynamics,
                         full_precision=("state_mean", "state_std"))
 
 

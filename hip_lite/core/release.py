@@ -103,7 +103,8 @@ class TrainedModel:
         `load_released`: only their absence falls back."""
         if get_scale(scale).name == "full" or is_released(self.weights_name(env)):
             return self.load_released(env, *inputs)
-        print(f"{self.name}: no released weights for {env}; using its {scale} run (train and release the "
+        where = f" for {env}" if "{env}" in self.weights else ""
+        print(f"{self.name}: no released weights{where}; using its {scale} run (train and release the "
               f"full-scale model with: {self.retrain_command(env)})", file=sys.stderr)
         return self.train(self.config(env, scale), *inputs).model.eval()
 

@@ -135,10 +135,12 @@ def load_if_released(name: str, config: Any) -> dict | None:
         return None
 
 
-def fingerprint(module: torch.nn.Module) -> str:
-    """A short hash of a module's weights: a model that reads another's outputs records which one it read."""
+def fingerprint(weights: torch.nn.Module | dict) -> str:
+    """A short hash of a module's weights (or of a state dict): a model that reads another's outputs, or starts
+    from its weights, records which one it read."""
+    state = weights if isinstance(weights, dict) else weights.state_dict()
     digest = hashlib.sha256()
-    for key, tensor in sorted(module.state_dict().items()):
+    for key, tensor in sorted(state.items()):
         digest.update(key.encode())
         digest.update(tensor.detach().float().numpy().tobytes())
     return digest.hexdigest()[:16]

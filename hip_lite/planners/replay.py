@@ -18,10 +18,11 @@ class ReplayPlanner(OraclePlanner):
     The rollout is imagined by running the oracle in the simulator and then restoring the state.
     """
 
-    def __init__(self, env: str, encoder: str, T: int = FRAMES_PER_SUBGOAL):
+    def __init__(self, env: str, encoder: str, T: int = FRAMES_PER_SUBGOAL, inverse_dynamics=None):
         super().__init__(env, T)
         self.name = f"replay-{encoder}"
-        self.inverse_dynamics = load_released(env, encoder)
+        # the released p_psi, or any other (the pretraining study checks each of its runs this way)
+        self.inverse_dynamics = load_released(env, encoder) if inverse_dynamics is None else inverse_dynamics
 
     def plan(self, obs: np.ndarray, timer: Timer) -> SubgoalPlan | None:
         with timer("subgoal_selection"):

@@ -24,7 +24,7 @@ NOTEBOOK_DIR = REPO_ROOT / "notebooks"
 # Notebooks that study one domain per run (their `env_name` parameter). At full scale one run takes
 # ~40 minutes, so `reproduce` runs them once per domain instead of looping inside the notebook: each
 # run stays within the 45-minute budget and writes its own figures/<name>_<env>.* files.
-PER_DOMAIN = ("03_visual_planning", "05_hip", "06_baselines")
+PER_DOMAIN = ("03_visual_planning", "05_hip", "06_baselines", "08_pretraining_inverse_dynamics")
 
 
 def list_notebooks(only: list[str] | None = None) -> list[Path]:

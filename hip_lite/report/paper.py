@@ -12,6 +12,12 @@ from hip_lite.envs.settings import PaperNumber
 PAPER_SECONDS_PER_SUBGOAL = 7.32   # sampling one video plan, on the paper's GPU (its runtime table)
 # How often a chooser picks the right one of M = 6 LM candidates on paint-block (appendix E.1), in %
 PAPER_SUBGOAL_CHOICE = {"f_phi": (98.2, 1.5), "diffusion ELBO": (54.3, 7.2)}
+# The inverse-dynamics pretraining figure (no numbers but these): labelled trajectories with which each start
+# reaches the same action error, per domain: VC-1-initialised ViT-B, scratch ViT-B, scratch ResNet-18
+PAPER_TRAJECTORIES_TO_MATCH = {
+    env: {"vit-mae": pretrained, "vit": 10_000, "resnet": resnet}
+    for env, (pretrained, resnet) in {"paint-block": (1000, 2500), "object-arrange": (1000, 2500),
+                                      "kitchen-tasks": (3500, 6000)}.items()}
 
 
 # Table 1's baseline rows, by planner, domain and split (HiP's rows sit in each domain's settings). The four

@@ -23,6 +23,20 @@ class StandStill(OraclePlanner):
         return SubgoalPlan(subgoal, np.zeros((T - 1, 7)))
 
 
+class DoesFirst(StandStill):
+    """Carries out `first` (any subgoal the oracle's IK can do), then names the oracle's subgoals, standing still."""
+
+    def __init__(self, first: str):
+        super().__init__()
+        self.name, self.first = "does-first", first
+
+    def plan(self, obs, timer):
+        if self.first is None:
+            return super().plan(obs, timer)
+        subgoal, self.first = self.first, None
+        return SubgoalPlan(subgoal, actions_from_states(oracle_states(self.env, subgoal, T)))
+
+
 class FakeInverseDynamics:
     """Ignores the video: zeros (bad actions), or the oracle's actions from the env's current state."""
 
@@ -131,7 +145,7 @@ def test_the_retry_probe_tells_a_scene_that_fails_every_plan_from_a_scene_a_fail
 
 
 def test_a_judged_episode_tells_valid_next_steps_from_the_others(paint_block):
-    from hip_lite.planners.evaluation import choice_kinds
+    from hip_lite.planners.evaluation import choice_kinds, dead_ends
     with paint_block.make_env() as env:
         task = paint_block.sample_tasks("unseen", 1, 0)[0]
         oracle = run_episode(paint_block, env, OraclePlanner(), task, judge=True)
@@ -146,3 +160,17 @@ def test_a_judged_episode_tells_valid_next_steps_from_the_others(paint_block):
     n = lambda r: len(r.subgoals)
     assert choice_kinds(reports) == {"valid, completed": n(oracle), "valid, not completed": n(still),
                                      "not a valid next step": n(wrong)}
+    assert all(wrong.recoverable) and dead_ends(reports) == {"no valid step left": 0, "a valid step left": n(wrong)}
+
+
+def test_a_judged_episode_tells_a_scene_no_step_can_finish(paint_block):
+    from hip_lite.planners.evaluation import dead_ends
+    task = paint_block.sample_tasks("unseen", 1, 0)[0]
+    assert "place white block in gray bowl" in paint_block.plan_of(task)    # the white block is to be painted gray
+    with paint_block.make_env() as env:
+        episode = run_episode(paint_block, env, DoesFirst("place white block in red bowl"), task, judge=True)
+    # painted red first (not a valid step, judged in the scene before it); from then on no step of the plan is valid
+    assert episode.valid[0] is False and episode.recoverable[0] is True and episode.completed[0]
+    assert len(episode.subgoals) > 1 and not any(episode.recoverable[1:]) and episode.success < 1.0
+    ends = dead_ends([{"results": [episode.as_dict()]}])
+    assert ends == {"no valid step left": len(episode.subgoals) - 1, "a valid step left": 1}

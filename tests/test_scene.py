@@ -183,7 +183,7 @@ def test_a_task_level_rung_measures_hip_alone_and_keeps_the_rest_of_the_rung_bef
 
 def test_a_rung_takes_more_seeds_of_its_closed_loop(tmp_path, monkeypatch):
     from hip_lite.core import figures
-    from hip_lite.report import ladder
+    from hip_lite.report import ladder, ladder_loop
 
     monkeypatch.setattr(figures, "figures_dir", lambda scale: tmp_path)
     kinds = lambda a, b, c: dict(zip(("valid, completed", "valid, not completed", "not a valid next step"), (a, b, c)))
@@ -203,7 +203,7 @@ def test_a_rung_takes_more_seeds_of_its_closed_loop(tmp_path, monkeypatch):
     assert row["loop"]["hip"]["success"] == [0.2, 0.4] and row["loop"]["hip"]["progress"] == [0.5, 0.6]
     assert row["loop"]["hip"]["completion_after"] == {"first plan": [70, 100], "after a failed plan": [3, 19]}
     assert row["loop"]["hip"]["choices"] == kinds(70, 25, 25)
-    assert ladder.choice_lines([row]) == ["  rung 'wider head', hip's 120 choices: valid, completed 70 (58%); "
+    assert ladder_loop.choice_lines([row]) == ["  rung 'wider head', hip's 120 choices: valid, completed 70 (58%); "
                                           "valid, not completed 25 (21%); not a valid next step 25 (21%)"]
     with pytest.raises(ValueError, match="not measured yet"):
         ladder.with_seeds("paint-block", "point maps", [1])

@@ -23,9 +23,10 @@ class EpisodeResult:
     timer: Timer
     clips: list[Clip] = field(default_factory=list)
     valid: list[bool] | None = None   # per subgoal, when judged: a step the oracle would have taken from there
+    recoverable: list[bool] | None = None   # per subgoal, when judged: some step of the plan was valid from there
 
     def as_dict(self) -> dict:
-        judged = {} if self.valid is None else {"valid": self.valid}
+        judged = {} if self.valid is None else {"valid": self.valid, "recoverable": self.recoverable}
         return {"goal": self.goal, "success": self.success, "subgoals": self.subgoals,
                 "completed": self.completed, **judged, "progress": self.progress, "timing": self.timer.summary()}
 
@@ -44,7 +45,8 @@ def run_episode(domain: Domain, env: TabletopEnv, planner: Planner, task, record
     obs = env.reset(task)
     planner.reset(env, task, goal)
     reached = {w: False for w in domain.plan_of(task) if not env.subgoal_done(w)}
-    subgoals, completed, clips, valid = [], [], [], [] if judge else None
+    subgoals, completed, clips = [], [], []
+    valid, recoverable = ([], []) if judge else (None, None)
     for _ in range(domain.max_subgoals):
         if env.success() >= 1.0:
             break
@@ -55,6 +57,7 @@ def run_episode(domain: Domain, env: TabletopEnv, planner: Planner, task, record
         held_before = env.subgoal_done(plan.subgoal)
         if judge:
             valid.append(bool(accepts_next(env, plan.subgoal, FRAMES_PER_SUBGOAL)))
+            recoverable.append(valid[-1] or any_valid_step(env, FRAMES_PER_SUBGOAL))
         frames, states = plan.execute(env, obs, timer, record)   # open loop, or closed loop (planners.base)
         obs = frames[-1]
         completed.append(not held_before and bool(env.subgoal_done(plan.subgoal)))
@@ -62,4 +65,10 @@ def run_episode(domain: Domain, env: TabletopEnv, planner: Planner, task, record
         if record:
             clips.append(Clip(plan.subgoal, np.stack(frames), np.stack(states).astype(np.float32), plan.video))
     progress = float(np.mean(list(reached.values()))) if reached else 1.0   # nothing left to do at the start
-    return EpisodeResult(goal, float(env.success()), subgoals, completed, progress, timer, clips, valid)
+    return EpisodeResult(goal, float(env.success()), subgoals, completed, progress, timer, clips, valid, recoverable)
+
+
+def any_valid_step(env: TabletopEnv, T: int) -> bool:
+    """Whether any subgoal of the task's plan is still a valid next step (`accepts_next`) from the current scene:
+    False where it can no longer be finished (a block painted the wrong colour, one knocked off the table)."""
+    return any(accepts_next(env, w, T) for w in env.plan())

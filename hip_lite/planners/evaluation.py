@@ -110,6 +110,19 @@ def choice_kinds(reports, after: str | None = None) -> dict:
     return counts
 
 
+def dead_ends(reports, after: str | None = None) -> dict:
+    """Of a closed loop's choices that were not a valid next step, those made where no step of the task's plan
+    was valid any more (`episodes.any_valid_step`: no chooser could have done better there) and those made where
+    one was; summed over `evaluate(..., judge=True)` reports, with `after` as in `choice_kinds`."""
+    counts = {"no valid step left": 0, "a valid step left": 0}
+    for report in reports:
+        for row in report["results"]:
+            for valid, left, before in zip(row["valid"], row["recoverable"], what_came_before(row)):
+                if not valid and after in (None, before):
+                    counts["a valid step left" if left else "no valid step left"] += 1
+    return counts
+
+
 def mean_and_stderr(values) -> tuple[float, float]:
     """Mean and standard error over seeds (the paper's +-); the error is undefined (nan) for one seed."""
     v = np.asarray(values, dtype=float)

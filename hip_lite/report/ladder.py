@@ -34,11 +34,10 @@ from hip_lite.envs.datasets import load_dataset
 from hip_lite.report import runtime
 from hip_lite.planners import make_planner
 from hip_lite.planners.diagnosis import retry_probe
-from hip_lite.planners.evaluation import AFTER, choice_kinds, completion_after, evaluate
+from hip_lite.report.ladder_loop import LOOP_PLANNERS, closed_loop, summed
 from hip_lite.task import language, subgoal_classifier as tp
 from hip_lite.task.proposer import LMProposer
 
-LOOP_PLANNERS = ("hip", "hip-oracle-subgoals")
 # the released models a domain's HiP reads, by weights name (the language model is shared by the domains)
 MODELS = ("video_autoencoder-{env}", "video_diffusion-{env}", "trajectory_classifier-{env}", "grounding_refit-{env}",
           "inverse_dynamics-{env}-resnet", "subgoal_classifier-{env}")
@@ -146,18 +145,6 @@ def plan_success(env: str, n_cases: int = 100, seed: int = 0) -> dict:
             "given_oracle_maps": given, "success_by_subject": _by_subject(env, planned)}
 
 
-def closed_loop(env: str, tasks: int, seeds, workers: int = 1, planners=LOOP_PLANNERS) -> dict:
-    """Success, progress, `completion_after` and `choice_kinds` of each of `planners` on unseen tasks, per seed."""
-    out = {}
-    for planner in planners:
-        reports = [evaluate(env, planner, "unseen", tasks, seed=s, scale="full", workers=workers, progress=True,
-                            judge=True) for s in seeds]
-        out[planner] = {"success": [r["success_rate"] for r in reports], "progress": [r["progress_rate"] for r in reports],
-                        "completion_after": completion_after(reports), "choices": choice_kinds(reports),
-                        "choices_after": {k: choice_kinds(reports, k) for k in AFTER}}
-    return out
-
-
 def training_minutes(env: str) -> dict:
     """Minutes of training (wall time) recorded with each released model the domain's HiP reads (None: not released)."""
     return runtime.training_minutes([pattern.format(env=env) for pattern in MODELS])
@@ -238,20 +225,6 @@ def ladder_lines(env: str, rows: list[dict]) -> list[str]:
             lines.append(f"  {r.name:<18}not on its own: in the models of rung '{together}', measured with it")
         else:
             lines.append(f"  {r.name:<18}not measured yet: python -m hip_lite.report.ladder --env {env} --rung '{r.name}'")
-    return lines
-
-
-def choice_lines(rows: list[dict]) -> list[str]:
-    """Where HiP's subgoal budget went on each rung whose closed loop judged its choices (`choice_kinds`)."""
-    lines = []
-    for row in rows:
-        kinds = row["loop"]["hip"].get("choices")
-        if kinds:
-            total = sum(kinds.values())
-            lines.append(f"  rung '{row['name']}', hip's {total} choices: "
-                         + "; ".join(f"{k} {n} ({n / total:.0%})" for k, n in kinds.items()))
-        for before, some in row["loop"]["hip"].get("choices_after", {}).items():   # recorded since 'grown video data'
-            lines.append(f"    {before} ({sum(some.values())}): " + "; ".join(f"{k} {n}" for k, n in some.items()))
     return lines
 
 
@@ -392,13 +365,9 @@ def with_seeds(env: str, name: str, seeds, workers: int = 1) -> dict:
         loop = row["loop"][planner]
         loop["success"] += more["success"]
         loop["progress"] += more["progress"]
-        loop["completion_after"] = {k: [a + b for a, b in zip(done, more["completion_after"][k])]
-                                    for k, done in loop["completion_after"].items()}
-        if "choices" in loop:       # a rung measured before choices were judged keeps none
-            loop["choices"] = {k: n + more["choices"][k] for k, n in loop["choices"].items()}
-        if "choices_after" in loop:
-            loop["choices_after"] = {before: {k: n + more["choices_after"][before][k] for k, n in kinds.items()}
-                                     for before, kinds in loop["choices_after"].items()}
+        for field in ("completion_after", "choices", "choices_after", "dead_ends_after"):   # a rung measured
+            if field in loop:                                                               # before one lacks it
+                loop[field] = summed(loop[field], more[field])
     return {**row, "seeds": row["seeds"] + new, "seconds": round(row["seconds"] + time.time() - began, 1)}
 
 

@@ -133,3 +133,24 @@ def replay_success(env: str, model, tasks: int, seed: int = 0) -> float:
     with domain.make_env() as sim:
         return float(np.mean([run_episode(domain, sim, planner, task).success
                               for task in domain.sample_tasks("unseen", tasks, seed)]))
+
+
+def main(argv=None) -> None:
+    """Train (or resume) every run of the study for one domain ahead of notebook 08, and print its table."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m hip_lite.report.data_efficiency",
+                                     description="run notebook 08's inverse-dynamics pretraining study for one domain")
+    parser.add_argument("--env", required=True)
+    parser.add_argument("--scale", default="full")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--workers", type=int, default=1, help="processes for dataset generation")
+    args = parser.parse_args(argv)
+    for r in run_study(args.env, args.scale, args.seed, args.workers, progress=True):
+        print(f"{r['start']:>8} {r['clips']:6d} clips: state MSE {r['state_mse']:.5f} ({r['relative_state_mse']:.3f} of "
+              f"the mean state's), action MSE {r['action_mse']:.6f}, replay {r['replay_success']:.2f}, "
+              f"{r['train_seconds']:.0f} s of training")
+
+
+if __name__ == "__main__":
+    main()

@@ -105,7 +105,7 @@ class MaskedAutoencoder(nn.Module):
         """(masked input, reconstruction) as uint8 images for a figure. The prediction is of standardised
         patches, so each hidden patch is shown with its true mean and spread put back (as MAE's figures do)."""
         patch = self.cfg.encoder.patch
-        visible, hidden = self.random_masks(len(images), generator)
+        visible, _ = self.random_masks(len(images), generator)
         truth = patch_pixels(images, patch)
         mean, std = truth.mean(-1, keepdim=True), (truth.var(-1, keepdim=True) + 1e-2).sqrt()
         painted = (self.predict(images, visible) * std + mean).clamp(-1, 1)

@@ -78,7 +78,7 @@ _DEFAULT_OMITTED = {"condition": "subgoal", "map_labels": "own", "extra_tasks": 
 
 # D_video grown towards the paper's 100,000 clips, per calibrated domain: this many more seen tasks (seed
 # `envs.EXTRA_SEED`, the same tasks f_phi's grown cycle reads), trained on from the release without them
-GROWN_TASKS = {"object-arrange": 6000}
+GROWN_TASKS = {"object-arrange": 6000, "paint-block": 6000}
 
 
 def diffusion_config(env: str, scale: str) -> DiffusionConfig:

@@ -84,6 +84,9 @@ RUNGS = (
     Rung("grown video data", "calibrated", "the video model trains on from its release on D_video grown by the clips "
                                            "of 6,000 more seen tasks (~28,000 clips; was 3,987)",
          env="object-arrange", scales=True),
+    Rung("grown video data (paint-block)", "calibrated", "the video model trains on from its release on D_video grown "
+                                                         "by the clips of 6,000 more seen tasks (32,986 clips; was 4,709)",
+         env="paint-block", scales=True),
 )
 # what a task-level rung keeps of the rung before it
 PLAN_FIELDS = ("plan_success", "outcomes", "pick_error_cm", "place_error_cm", "seconds_per_plan", "cases",

@@ -42,13 +42,15 @@ class StudyConfig:
 
 STUDY = {
     "ci": StudyConfig(sizes=(16, 64), steps=60, batch_size=32, lr=1e-3, replay_tasks=1, heldout_trajectories=40),
-    # the paper's range (its 10K is our largest); 1,500 steps of 64 frames: ~1 epoch of the largest set
+    # the paper's range (its 10K is our largest); 1,500 steps of 64 frames: 0.6 epochs of the largest set
+    # and 60 of the smallest
     "full": StudyConfig(sizes=(100, 300, 1000, 3000, 10_000), steps=1500, batch_size=64, lr=3e-4, replay_tasks=10,
                         heldout_trajectories=100),
 }
 
 
 def study_config(scale: str) -> StudyConfig:
+    """The study's sizes and budget at `scale` (`ci` or `full`)."""
     return STUDY[get_scale(scale).name]
 
 

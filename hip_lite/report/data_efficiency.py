@@ -84,7 +84,7 @@ def finetune(env: str, start: str, clips: int, scale: str, seed: int = 0, worker
     cfg = run_config(env, start, clips, scale, seed)
     if cfg.init_from and init_state is None:
         init_state = pretrained_state(scale)
-    return train_inverse_dynamics(cfg, workers=workers, cache=cache, init_state=init_state if cfg.init_from else None)
+    return train_inverse_dynamics(cfg, workers=workers, cache=cache, init_state=init_state)   # read only with init_from
 
 
 def pretrained_state(scale: str) -> dict:

@@ -87,6 +87,9 @@ RUNGS = (
     Rung("grown video data (paint-block)", "calibrated", "the video model trains on from its release on D_video grown "
                                                          "by the clips of 6,000 more seen tasks (32,986 clips; was 4,709)",
          env="paint-block", scales=True),
+    Rung("longer video training (paint-block)", "calibrated", "the video model trains 45 more minutes on the grown "
+                                                              "D_video (its loss was still falling: 0.28 at step 20,181)",
+         env="paint-block", scales=True),
 )
 # what a task-level rung keeps of the rung before it
 PLAN_FIELDS = ("plan_success", "outcomes", "pick_error_cm", "place_error_cm", "seconds_per_plan", "cases",

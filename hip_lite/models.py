@@ -72,6 +72,13 @@ def _video_diffusion(env: str, scale: str) -> tuple[TrainedModel, tuple]:
     return video_diffusion.MODEL, (_released_autoencoder(env), _released_lm())
 
 
+def _video_pretrained(env: str, scale: str) -> tuple[TrainedModel, tuple]:
+    """The Ego4D stand-in: the noise model pretrained on the corpus, in the domain's autoencoder's latents."""
+    from hip_lite.visual import pretraining   # lazy: the video model
+
+    return pretraining.MODEL, (_released_autoencoder(env), _released_lm())
+
+
 def _unipi(env: str, scale: str) -> tuple[TrainedModel, tuple]:
     """UniPi's video model (Table 1): HiP's, reading the goal instead of the subgoal."""
     from hip_lite.baselines import unipi   # lazy: the video model
@@ -135,6 +142,7 @@ TRAINABLE = {
     "mae-vit": _mae_vit,                                 # the VC-1 stand-in: a ViT pretrained on the corpus
     "video-autoencoder": _video_autoencoder,             # train before the three below: they read its latents
     "video-diffusion": _video_diffusion,
+    "video-pretrained": _video_pretrained,               # the Ego4D stand-in: the noise model pretrained on the corpus
     "grounding-refit": _grounding_refit,                 # pick / place maps refit alone on more demonstrations
     "trajectory-classifier": _trajectory_classifier,
     "transformer-bc": _transformer_bc,                   # Table 1's baselines (hip_lite/baselines/)

@@ -19,6 +19,10 @@ PAPER_TRAJECTORIES_TO_MATCH = {
     for env, (pretrained, resnet) in {"paint-block": (1000, 2500), "object-arrange": (1000, 2500),
                                       "kitchen-tasks": (3500, 6000)}.items()}
 
+# The video pretraining figure, in words (it prints no numbers): Ego4D pretraining, in-domain data 100 / 75 / 50 %
+PAPER_VIDEO_PRETRAINING = ("pretrained on Ego4D, the video model gives HiP a higher success rate and a lower FVD at "
+                           "100, 75 and 50 % of the in-domain videos, and the gap widens as the data shrinks")
+
 
 # Table 1's baseline rows, by planner, domain and split (HiP's rows sit in each domain's settings). The four
 # behaviour-cloning baselines are given oracle subgoals, as in the paper; SayCan is not run on kitchen-tasks.

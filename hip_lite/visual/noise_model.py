@@ -67,13 +67,18 @@ class DiffusionConfig:
     extra_tasks: int = 0           # more seen tasks (seed `envs.EXTRA_SEED`) beside `train_tasks`: D_video grown to the
                                    # paper's size, trained on from the model without them (`video_diffusion`)
     recovery_tasks: int = 0        # and the recovery clips of this many more (`recovery_clips`), trained on likewise
+    start: str = "release"         # where a run with nothing of its own starts: "release" (the released or parent
+                                   # models, `video_diffusion`), "scratch" (random weights) or "init" (given weights,
+                                   # e.g. the corpus-pretrained model: `visual.pretraining`)
 
 
 # fields added after the first releases: left out of the identity at these values, so that those
 # releases and checkpoints keep their identity (and a grounded model can start from them)
 _LATER_FIELDS = {"grounding_heads": 0, "grounding_weight": 1.0}
 # left out of every identity at its default (the released models predate it)
-_DEFAULT_OMITTED = {"condition": "subgoal", "map_labels": "own", "extra_tasks": 0, "recovery_tasks": 0}
+_DEFAULT_OMITTED = {"condition": "subgoal", "map_labels": "own", "extra_tasks": 0, "recovery_tasks": 0,
+                    "start": "release"}
+STARTS = ("release", "scratch", "init")
 
 
 # D_video grown towards the paper's 100,000 clips, per calibrated domain: this many more seen tasks (seed

@@ -263,16 +263,22 @@ def encode_video_dataset(autoencoder: TriplaneAutoencoder, env: str, train_tasks
     if hit is not None:
         return hit
     videos, subgoals = load_clips(env, train_tasks, seed, recovery, workers, cache).video()
+    latents = {**encode_clips(autoencoder, videos, f"clips of {env}"), "subgoals": list(subgoals)}
+    cache.save("video_latents", config, CODE_VERSION, latents)
+    return latents
+
+
+def encode_clips(autoencoder: TriplaneAutoencoder, videos: np.ndarray, what: str = "clips") -> dict:
+    """Latents `z` of (N,T,H,W,3) clips (a memory map stays on disk: read a chunk at a time) and `first` of their
+    tiled first frames, with the per-channel `mean` and `std` of `z`."""
     # 24,000 clips took ~30 min on 2 cores shared with other work (object-arrange's grown D_video)
-    starts = tqdm(range(0, len(videos), ENCODE_CHUNK), desc=f"encoding {len(videos)} clips of {env}", leave=False,
+    starts = tqdm(range(0, len(videos), ENCODE_CHUNK), desc=f"encoding {len(videos)} {what}", leave=False,
                   disable=not progress_enabled() or len(videos) <= ENCODE_CHUNK)
     parts = [(autoencoder.encode_numpy(chunk), autoencoder.encode_numpy(tiled_first_frames(chunk)))
              for chunk in (np.asarray(videos[i:i + ENCODE_CHUNK]) for i in starts)]
     z = torch.cat([zc for zc, _ in parts])
-    latents = {"z": z, "first": torch.cat([fc for _, fc in parts]), "subgoals": list(subgoals),
-               "mean": z.mean(dim=(0, 2, 3), keepdim=True), "std": z.std(dim=(0, 2, 3), keepdim=True)}
-    cache.save("video_latents", config, CODE_VERSION, latents)
-    return latents
+    return {"z": z, "first": torch.cat([fc for _, fc in parts]),
+            "mean": z.mean(dim=(0, 2, 3), keepdim=True), "std": z.std(dim=(0, 2, 3), keepdim=True)}
 
 
 MODEL = TrainedModel("video-autoencoder", "video_autoencoder-{env}", config=autoencoder_config,

@@ -19,10 +19,10 @@ from hip_lite.core.scales import get_scale
 from hip_lite.core.scene import scene_tag
 from hip_lite.core.text import GOAL_TOKENS, TEXT_TOKENS, SubgoalTokens, TextEncoder
 from hip_lite.core.training import TrainLog, TrainResult, legacy_release, train_resumable
-from hip_lite.core.weights import WeightsError, load_if_released
+from hip_lite.core.weights import WeightsError, fingerprint, load_if_released
 from hip_lite.envs import EXTRA_SEED
 from hip_lite.visual.grounding import bilinear_targets, dataset_cells, dataset_points, pretrain
-from hip_lite.visual.noise_model import (CODE_VERSION, DiffusionConfig, VideoDiffusion,
+from hip_lite.visual.noise_model import (CODE_VERSION, STARTS, DiffusionConfig, VideoDiffusion,
                                          diffusion_config, identity, net_from_ema)
 from hip_lite.visual.recovery_clips import RECOVERY_SEED, load_clips
 from hip_lite.visual.snapshots import release_snapshots, save_snapshot
@@ -75,9 +75,14 @@ def text_tokens(cfg: DiffusionConfig, lm: TextEncoder) -> SubgoalTokens:
 
 def train_diffusion(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: TextEncoder,
                     minutes: float | None = None, workers: int = 1, cache: ArtifactCache | None = None,
-                    spec: "VideoModel | None" = None) -> TrainResult:
+                    spec: "VideoModel | None" = None, init_state: dict | None = None) -> TrainResult:
     """Train (or resume / load) eps_phi on the latents of D_video; `spec` names its release (HiP's video
-    model by default; UniPi's has its own)."""
+    model by default; UniPi's has its own). A run of `cfg.start` "init" starts from `init_state` (an EMA state,
+    grounded or not: `grow`), whose fingerprint its identity records; one of "scratch" from random weights."""
+    if cfg.start not in STARTS:
+        raise ValueError(f"unknown start {cfg.start!r}; valid starts: {', '.join(STARTS)}")
+    if (cfg.start == "init") != (init_state is not None):
+        raise ValueError("a video model run starts from init_state exactly when its config's start is 'init'")
     spec = spec or MODEL
     model = untrained(cfg, autoencoder, lm)
     cache = cache or ArtifactCache()
@@ -101,6 +106,8 @@ def train_diffusion(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: 
         return loss_fn
 
     key = identity(cfg, autoencoder, lm)
+    if init_state is not None:
+        key["init_weights"] = fingerprint(init_state)
 
     def after_step(net: VideoDiffusion) -> None:
         net.update_ema()
@@ -110,6 +117,11 @@ def train_diffusion(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: 
     def from_release() -> tuple[dict, TrainLog] | None:
         """Continue from the released weights when they are this very model (same identity); else a
         grounded model grows out of the same model without grounding (`_grown_from_ungrounded`)."""
+        if cfg.start == "scratch":   # random weights; a grounding head fitted alone first, as from any other start
+            _fit_head(cfg, model, training_data)
+            return model.state_dict(), TrainLog()
+        if cfg.start == "init":
+            return _from_init(init_state, cfg, model, training_data)
         state = load_if_released(spec.weights_name(cfg.env), key)   # corrupt ones raise
         if state is None:
             return _from_fewer_tasks(cfg, autoencoder, lm, spec, cache) or \
@@ -185,11 +197,33 @@ def _grown_from_ungrounded(cfg, autoencoder, lm, model: VideoDiffusion, cache, t
     found = _ungrounded_state(cfg, autoencoder, lm, cache) if cfg.grounding_heads else None
     if found is None or found[1].steps_done >= cfg.steps:   # no budget left for grounded steps: start afresh
         return None
-    model.load_state_dict(grow(found[0], model))
-    d = training_data()
-    pretrain(model.net.grounding, d["first"], d["tokens"], d["mask"], d["cells"], HEAD_PRETRAIN_STEPS, seed=cfg.seed)
+    return _grown_state(found[0], cfg, model, training_data), found[1]
+
+
+def _from_init(init_state: dict, cfg: DiffusionConfig, model: VideoDiffusion, training_data) -> tuple[dict, TrainLog]:
+    """A run's start from given EMA weights (e.g. pretrained on the corpus without text or grounding): grown to
+    `model` where it has a grounding head, its steps counted from zero."""
+    state = _grown_state(init_state, cfg, model, training_data)
+    state["ema_updates"] = torch.zeros((), dtype=torch.long)
+    return state, TrainLog()
+
+
+def _grown_state(ema_state: dict, cfg: DiffusionConfig, model: VideoDiffusion, training_data) -> dict:
+    """`model`'s state grown from `ema_state` (`grow`), a grounding head it lacked first fitted alone."""
+    model.load_state_dict(grow(ema_state, model))
+    if not any(k.startswith("ema.grounding.") for k in ema_state):
+        _fit_head(cfg, model, training_data)
+    return model.state_dict()
+
+
+def _fit_head(cfg: DiffusionConfig, model: VideoDiffusion, training_data) -> None:
+    """Fit `model`'s grounding head (if it has one) alone to D_video's labels (`grounding.pretrain`), EMA copy too."""
+    if model.net.grounding is None:
+        return
+    d = training_data()   # no more head steps than the run has joint ones (a ci run's 40 would be outweighed)
+    pretrain(model.net.grounding, d["first"], d["tokens"], d["mask"], d["cells"], min(HEAD_PRETRAIN_STEPS, cfg.steps),
+             seed=cfg.seed)
     model.ema.grounding.load_state_dict(model.net.grounding.state_dict())
-    return model.state_dict(), found[1]
 
 
 def grow(ungrounded_ema: dict, model: VideoDiffusion) -> dict:
@@ -225,15 +259,20 @@ def denoising_loss(model: VideoDiffusion, autoencoder: TriplaneAutoencoder, lm: 
 
 
 @dataclass(frozen=True)
-class VideoModel(TrainedModel):
-    """Only the EMA network ships (it is what samples; the raw one stays in the training cache), and
-    with it the run's snapshots so far (`snapshots.release_snapshots`)."""
+class EMAModel(TrainedModel):
+    """A noise model of which only the EMA network ships (it is what samples; the raw one stays in the training
+    cache and restarts from the EMA)."""
 
     def stored_state(self, model: VideoDiffusion) -> dict:
         return {k: v for k, v in model.state_dict().items() if not k.startswith("net.")}
 
     def restored_state(self, state: dict) -> dict:
         return {**state, **net_from_ema(state)}
+
+
+@dataclass(frozen=True)
+class VideoModel(EMAModel):
+    """HiP's video model: its EMA network ships with the run's snapshots so far (`snapshots.release_snapshots`)."""
 
     def release(self, env, cfg, result, autoencoder, lm):
         path = super().release(env, cfg, result, autoencoder, lm)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from hip_lite.action import inverse_dynamics
+from hip_lite.action import inverse_dynamics, pretraining
 from hip_lite.core.weights import WeightsError
 from hip_lite.envs import SETTINGS, get_domain
 from hip_lite.report import results
@@ -171,16 +171,25 @@ def test_trajectory_classifier_shapes():
     assert grad.shape == z.shape and torch.all(model.log_prob(z, k) <= 0)
 
 
+def _frame_encoder(name: str, env: str):
+    """The video distance's frame features: the released p_psi ResNet's encoder (trained on the domain's D_inv
+    labels) or the released MAE's ViT (trained on the corpus alone, `pretraining.PatchFeatures`)."""
+    if name == "resnet":
+        return inverse_dynamics.load_released(env, "resnet").encoder
+    return pretraining.PatchFeatures(pretraining.load_released().encoder)
+
+
 @pytest.mark.slow
-def test_video_distance_ranks_the_known_cases():
+@pytest.mark.parametrize("features", ["resnet", "mae"])
+def test_video_distance_ranks_the_known_cases(features):
     """Real < its autoencoder round trip < the released model < an early snapshot < an untrained model,
     shuffled frames worse than real, another case's real video at chance (1) (object-arrange: its early
-    snapshots ship with the weights)."""
+    snapshots ship with the weights), in either encoder's features."""
     env, lm = "object-arrange", language.load_released()
     cases = pe.unseen_subgoal_cases(env, 2)[:8]
     real = np.stack([c.oracle_video for c in cases])
     planner = vp.VideoPlanner.released(env, lm, steps=10)
-    encoder = inverse_dynamics.load_released(env, "resnet").encoder
+    encoder = _frame_encoder(features, env)
 
     def plans(model):
         swapped = vp.VideoPlanner(planner.autoencoder, model, planner.tokens, planner.classifier, steps=10,

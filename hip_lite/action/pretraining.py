@@ -123,11 +123,24 @@ def _unpatch(pixels: torch.Tensor, hw: tuple[int, int], patch: int) -> np.ndarra
     return ((x + 1) * 127.5).round().clamp(0, 255).to(torch.uint8).numpy()
 
 
+class PatchFeatures(nn.Module):
+    """A frozen ViT as a frame encoder: uint8 (B,H,W,3) -> the mean of its patch tokens (MAE trains the patches,
+    not the CLS token). With the released MAE's ViT: frame features learnt from the corpus alone, no domain's
+    labels (the video distance's candidate encoder: `visual.video_metrics`)."""
+
+    def __init__(self, vit: SmallViT):
+        super().__init__()
+        self.vit = vit
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return self.vit.tokens(images)[:, 1:].mean(1)
+
+
 @torch.no_grad()
 def features(encoder: SmallViT, frames: np.ndarray, batch: int = 256) -> np.ndarray:
-    """(N, dim): the mean of a ViT's patch tokens per frame (MAE trains the patches, not the CLS token)."""
-    encoder.eval()
-    return torch.cat([encoder.tokens(torch.from_numpy(np.ascontiguousarray(frames[i:i + batch])))[:, 1:].mean(1)
+    """(N, dim): `PatchFeatures` of each frame."""
+    net = PatchFeatures(encoder).eval()
+    return torch.cat([net(torch.from_numpy(np.ascontiguousarray(frames[i:i + batch])))
                       for i in range(0, len(frames), batch)]).numpy()
 
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from hip_lite.action import inverse_dynamics, pretraining
+from hip_lite.action import inverse_dynamics
 from hip_lite.core.weights import WeightsError
 from hip_lite.envs import SETTINGS, get_domain
 from hip_lite.report import results
@@ -22,7 +22,8 @@ from hip_lite.visual.trajectory_classifier import TrajectoryClassifier, Trajecto
 from hip_lite.visual.video_autoencoder import (AutoencoderConfig, TriplaneAutoencoder, autoencoder_config, foreground_weights,
                                                reconstruction_loss, to_unit)
 from hip_lite.visual.snapshots import snapshots
-from hip_lite.visual.video_metrics import another_case, shuffled_frames, still_frames, video_distance, video_measure
+from hip_lite.visual.video_metrics import (FEATURES, another_case, frame_encoder, shuffled_frames, still_frames,
+                                          video_distance, video_measure)
 
 
 @pytest.fixture(scope="module")
@@ -171,25 +172,17 @@ def test_trajectory_classifier_shapes():
     assert grad.shape == z.shape and torch.all(model.log_prob(z, k) <= 0)
 
 
-def _frame_encoder(name: str, env: str):
-    """The video distance's frame features: the released p_psi ResNet's encoder (trained on the domain's D_inv
-    labels) or the released MAE's ViT (trained on the corpus alone, `pretraining.PatchFeatures`)."""
-    if name == "resnet":
-        return inverse_dynamics.load_released(env, "resnet").encoder
-    return pretraining.PatchFeatures(pretraining.load_released().encoder)
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize("features", ["resnet", "mae"])
-def test_video_distance_ranks_the_known_cases(features):
+@pytest.mark.parametrize("env", ["object-arrange", "kitchen-tasks"])
+def test_video_distance_ranks_the_known_cases(env):
     """Real < its autoencoder round trip < the released model < an early snapshot < an untrained model,
-    shuffled frames worse than real, another case's real video at chance (1) (object-arrange: its early
-    snapshots ship with the weights), in either encoder's features."""
-    env, lm = "object-arrange", language.load_released()
+    shuffled frames worse than real, another case's real video at chance (1), in the corpus-trained MAE features
+    (both domains' early snapshots ship with the weights)."""
+    lm = language.load_released()
     cases = pe.unseen_subgoal_cases(env, 2)[:8]
     real = np.stack([c.oracle_video for c in cases])
     planner = vp.VideoPlanner.released(env, lm, steps=10)
-    encoder = _frame_encoder(features, env)
+    encoder = frame_encoder()
 
     def plans(model):
         swapped = vp.VideoPlanner(planner.autoencoder, model, planner.tokens, planner.classifier, steps=10,
@@ -329,14 +322,26 @@ def test_a_curve_keeps_the_committed_points_below_its_first_step_marked_with_the
 
 
 def test_a_result_committed_before_the_video_distance_shows_its_fvd_proxy_by_name():
-    assert video_measure({"shuffled_video_distance": 0.9}) == ("video_distance", "shuffled_video_distance", "video distance")
+    now = {"shuffled_video_distance": 0.9, "video_features": FEATURES}
+    assert video_measure(now) == ("video_distance", "shuffled_video_distance", "video distance")
+    assert video_measure({"shuffled_video_distance": 0.9})[2] == "video distance (earlier: p_psi features)"
     assert video_measure({"shuffled_fvd_proxy": 14.0}) == ("fvd_proxy", "shuffled_fvd_proxy", "FVD-proxy (earlier measure)")
+
+
+def test_earlier_curve_points_measured_in_other_features_keep_all_but_their_video_distance(monkeypatch):
+    earlier = {"training_curve": [{"step": 2000, "plan_success": 0.1, "video_distance": 0.7}]}
+    monkeypatch.setattr(results, "load_provenance", lambda name, scale="full": {"commit": "aaa"})
+    curve = [{"step": 4000, "plan_success": 0.5, "video_distance": 0.3}]
+    for features, kept in ((None, None), (FEATURES, 0.7)):
+        monkeypatch.setattr(results, "load_result", lambda name, scale="full": {**earlier, "video_features": features})
+        joined = results.with_committed_history(curve, "visual_planning_x")
+        assert joined[0]["plan_success"] == 0.1 and joined[0].get("video_distance") == kept and joined[1] == curve[0]
 
 
 def test_committed_summary_reads_each_domains_result_and_skips_missing_ones(monkeypatch):
 
     hip = {"plan_success": 0.5, "video_distance": 0.1, "final_frame_error": 4.0}
-    result = {"cases": 100, "settings": {HIP_SETTING: hip}, "shuffled_video_distance": 0.9,
+    result = {"cases": 100, "settings": {HIP_SETTING: hip}, "shuffled_video_distance": 0.9, "video_features": FEATURES,
               "still_final_frame_error": 4.1, "seconds_per_subgoal": {"10": 0.3, "25": 0.6},
               "paper_seconds_per_subgoal": 7.32, "training_curve": [{"step": 30000}, {"step": 32000}]}
     monkeypatch.setattr(results, "load_result", lambda name, scale="full":

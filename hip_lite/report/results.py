@@ -15,7 +15,7 @@ from hip_lite.envs import get_domain
 from hip_lite.planners.evaluation import do_nothing_success, percent_mean_and_stderr
 from hip_lite.report.paper import PAPER_SECONDS_PER_SUBGOAL, paper_success
 from hip_lite.visual.guidance import BEST_OF_8_SETTING, HIP_SETTING
-from hip_lite.visual.video_metrics import video_measure
+from hip_lite.visual.video_metrics import FEATURES, video_measure
 
 
 def reproduce_command(notebook: str) -> str:
@@ -43,8 +43,12 @@ def committed_beside(name: str, scale: str) -> dict | None:
 
 
 def with_committed_history(curve: list[dict], name: str) -> list[dict]:
-    """`with_earlier_points` of the committed result `name`'s training curve, marked with its commit."""
-    committed = (load_result(name, "full") or {}).get("training_curve")
+    """`with_earlier_points` of the committed result `name`'s training curve, marked with its commit; points
+    whose video distance was measured in other features than this run's keep the rest of their numbers only."""
+    result = load_result(name, "full") or {}
+    committed = result.get("training_curve")
+    if committed and result.get("video_features") != FEATURES:
+        committed = [{k: v for k, v in p.items() if k != "video_distance"} for p in committed]
     return with_earlier_points(curve, committed, (load_provenance(name, "full") or {}).get("commit"))
 
 

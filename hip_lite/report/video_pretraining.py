@@ -23,6 +23,7 @@ from hip_lite.visual import plan_evaluation as pe
 from hip_lite.visual import pretraining
 from hip_lite.visual.noise_model import DiffusionConfig, diffusion_config
 from hip_lite.visual.video_diffusion import train_diffusion
+from hip_lite.visual.video_metrics import frame_encoder
 from hip_lite.visual.video_planner import VideoPlanner
 
 STARTS = ("scratch", "corpus")
@@ -89,7 +90,7 @@ def run_study(env: str, scale: str, workers: int = 1, progress: bool = False) ->
     study, lm = study_config(scale), language.load_released()
     planner = VideoPlanner.released(env, lm)
     p_psi = inverse_dynamics.load_released(env, "resnet")
-    cases = test_cases(env, scale)
+    cases, features = test_cases(env, scale), frame_encoder()
     base = pretrained(env, scale, planner.autoencoder, lm, workers)
     init = pretraining.ema_state(base.model)
     runs = [(s, f, seed) for seed in study.seeds for f in study.fractions for s in STARTS]
@@ -99,7 +100,7 @@ def run_study(env: str, scale: str, workers: int = 1, progress: bool = False) ->
         run = finetune(env, start, fraction, scale, planner, init, seed, workers)
         as_hip = VideoPlanner(planner.autoencoder, run.model, planner.tokens, planner.classifier,
                               pick_place_head=planner.pick_place_head)
-        m = pe.evaluate_plans(as_hip, env, cases, p_psi, p_psi.encoder, seed=seed)
+        m = pe.evaluate_plans(as_hip, env, cases, p_psi, features, seed=seed)
         rows.append({"start": start, "fraction": fraction, "seed": seed, "train_tasks": run.model.cfg.train_tasks,
                      "plan_success": m["plan_success"], "video_distance": m["video_distance"],
                      "first_loss": float(np.mean(run.log.losses[:20])), "last_loss": float(np.mean(run.log.losses[-20:])),

@@ -14,16 +14,27 @@ with d the per-frame squared distance of the frames' features, averaged over the
 the oracle's; 1: no closer than another subgoal's trajectory, i.e. chance. Both sums run over the same
 cases, so the value does not depend on how many there are (only its noise does): ci and full compare.
 
-The features are those of the released inverse-dynamics ResNet's image encoder (frozen): it was trained
-to read the arm's pose from a frame, which is what a plan is judged by, and it never saw a generated
-video. What the number cannot tell: whether the plan is executable (plan success says that), and what
-a video far from every real frame looks like (uniform pixel noise lands near chance, not beyond it,
-because such frames all map to one corner of the feature space; a model's broken videos land beyond 1).
+The features (`frame_encoder`) are the mean patch tokens of the released MAE-pretrained ViT (frozen;
+`action.pretraining`): learnt from the pretraining corpus alone, they know no domain's labels and never saw a
+generated video, as I3D knows nothing of a benchmark's labels. `tests/test_visual_planning.py` checks that they
+rank the known cases: the released model above an early snapshot above an untrained one (whose noise lands beyond
+chance), shuffled and still frames worse than the released plans. Results committed before used the released
+inverse-dynamics ResNet's image encoder, trained on the domain's robot states (`video_measure` tells them apart).
+What the number cannot tell: whether the plan is executable (plan success says that).
 """
 from __future__ import annotations
 
 import numpy as np
 import torch
+
+from hip_lite.action import pretraining
+
+FEATURES = "mae_vit patch tokens"   # what a committed result's video distance was measured in (`video_measure`)
+
+
+def frame_encoder() -> torch.nn.Module:
+    """The video distance's frame features: the released MAE's ViT, its patch tokens averaged (`PatchFeatures`)."""
+    return pretraining.PatchFeatures(pretraining.load_released().encoder).eval()
 
 
 @torch.no_grad()
@@ -77,8 +88,11 @@ def still_frames(videos: np.ndarray) -> np.ndarray:
 
 def video_measure(committed: dict) -> tuple[str, str, str]:
     """(key of the plans' video score, key of the shuffled-frames reference, label) in a committed notebook-03
-    result: the video distance (`video_metrics`), or for results committed before it the FVD-proxy they
-    recorded (a Frechet distance; its values are not comparable with the video distance's)."""
+    result: the video distance (`video_metrics`), in the MAE features or, committed before them, in p_psi's
+    (the two are not comparable), or for results committed before either the FVD-proxy they recorded (a Frechet
+    distance)."""
     if "shuffled_video_distance" in committed:
-        return "video_distance", "shuffled_video_distance", "video distance"
+        if committed.get("video_features") == FEATURES:
+            return "video_distance", "shuffled_video_distance", "video distance"
+        return "video_distance", "shuffled_video_distance", "video distance (earlier: p_psi features)"
     return "fvd_proxy", "shuffled_fvd_proxy", "FVD-proxy (earlier measure)"

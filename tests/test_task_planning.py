@@ -294,13 +294,26 @@ def test_a_grown_cycle_reads_more_tasks_while_the_cycles_before_it_stay_as_relea
 def test_the_calibrated_object_arrange_f_phi_grows_from_its_five_cycles(monkeypatch):
     monkeypatch.setenv("HIP_LITE_SCENE", "calibrated")
     cfg = tp.classifier_config("object-arrange", "full")
-    tasks, first = tp.GROWN["object-arrange"]
+    tasks, first, _ = tp.GROWN["object-arrange"]
     assert (cfg.cycles, cfg.grown_tasks, cfg.grown_from) == (first, tasks, first)
     before = tp._cycles_before(cfg)      # the five cycles it continues: pixel tokens, no grown data
     assert before.cycles == tp.SCENE_TARGET_CYCLES["object-arrange"] == first - 1
     assert before.grown_tasks == 0 and before.pixel_tokens and before.extra_tasks == cfg.extra_tasks
     assert tp.classifier_config("object-arrange", "ci").grown_tasks == 0
-    assert tp.classifier_config("paint-block", "full").grown_tasks == 0
+
+
+
+def test_the_calibrated_paint_block_f_phi_grows_from_its_release_with_recovery_rows(monkeypatch):
+    monkeypatch.setenv("HIP_LITE_SCENE", "calibrated")
+    cfg = tp.classifier_config("paint-block", "full")
+    tasks, first, recovery = tp.GROWN["paint-block"]
+    assert (cfg.cycles, cfg.grown_tasks, cfg.grown_from, cfg.grown_recovery_tasks) == (first, tasks, first, recovery)
+    assert recovery > 0
+    before = tp._cycles_before(cfg)      # the released single cycle: no grown data, no recovery rows
+    assert (before.cycles, before.grown_tasks, before.grown_recovery_tasks) == (1, 0, 0)
+    assert before == replace(cfg, cycles=1, grown_tasks=0, grown_from=1, grown_recovery_tasks=0)
+    ci = tp.classifier_config("paint-block", "ci")
+    assert (ci.cycles, ci.grown_tasks, ci.grown_recovery_tasks) == (1, 0, 0)
 
 
 def test_the_calibrated_f_phi_reads_the_refit_heads_extra_tasks(monkeypatch):

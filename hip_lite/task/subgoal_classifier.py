@@ -91,8 +91,11 @@ SCENE_TARGET_CYCLES = {"object-arrange": 5}
 PIXEL_TOKENS_FROM = {"object-arrange": 5}
 # Object-arrange's f_phi had learned its rows by heart after those five cycles (loss 0.16) and chose a valid first
 # subgoal on 70 % of unseen tasks' first rows: a sixth cycle reads D_classify grown to 12,000 more seen tasks
-# (`grown_tasks`: ~52,000 rows; the paper's D_classify has 82,000). Per domain: (extra tasks, first cycle reading them).
-GROWN = {"object-arrange": (12000, 6)}
+# (`grown_tasks`: ~52,000 rows; the paper's D_classify has 82,000). Paint-block's had learned its rows by heart too
+# (loss 0.10 after its 5,000 steps) and chose wrongly most often in the scenes a failed plan leaves, which no row of
+# the oracle's shows: a second cycle reads the 6,000 seen tasks D_video grew by and the rows of 2,000 tasks' recovery
+# clips (`visual.recovery_clips`). Per domain: (extra tasks, first cycle reading them, recovery clips' tasks).
+GROWN = {"object-arrange": (12000, 6, 0), "paint-block": (6000, 2, 2000)}
 
 
 def classifier_config(env: str, scale: str, train_tasks: int | None = None) -> ClassifierConfig:
@@ -106,8 +109,9 @@ def classifier_config(env: str, scale: str, train_tasks: int | None = None) -> C
         if env in PIXEL_TOKENS_FROM:
             full = replace(full, pixel_tokens=True, pixel_tokens_from=PIXEL_TOKENS_FROM[env])
         if env in GROWN:
-            grown_tasks, grown_from = GROWN[env]
-            full = replace(full, cycles=max(full.cycles, grown_from), grown_tasks=grown_tasks, grown_from=grown_from)
+            grown_tasks, grown_from, recovery_tasks = GROWN[env]
+            full = replace(full, cycles=max(full.cycles, grown_from), grown_tasks=grown_tasks, grown_from=grown_from,
+                           grown_recovery_tasks=recovery_tasks)
     cfg = full if get_scale(scale).name == "full" else replace(full, train_tasks=get_scale(scale).train_tasks,
                                                                  steps=100, batch_size=32, extra_tasks=0, cycles=1,
                                                                  pixel_tokens_from=1, grown_tasks=0, grown_from=1,

@@ -68,9 +68,10 @@ def corpus_latents(autoencoder: TriplaneAutoencoder, n_clips: int, seed: int = 0
 
 
 def _identity(cfg: PretrainConfig, autoencoder: TriplaneAutoencoder, lm: TextEncoder) -> dict:
-    """The network's identity (less its domain data: it reads none) and the corpus's size."""
+    """The network's identity (less its domain data: it reads none), the corpus's size and the step budget (a fixed
+    one: its learning rate decays to it)."""
     net = identity(network_config(cfg), autoencoder, lm)
-    return {**{k: v for k, v in net.items() if k != "train_tasks"}, "corpus_clips": cfg.corpus_clips}
+    return {**{k: v for k, v in net.items() if k != "train_tasks"}, "corpus_clips": cfg.corpus_clips, "steps": cfg.steps}
 
 
 def build(cfg: PretrainConfig, autoencoder: TriplaneAutoencoder, lm: TextEncoder) -> VideoDiffusion:

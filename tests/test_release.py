@@ -76,7 +76,7 @@ def test_the_release_guard():
 def test_every_trainable_model_declares_itself_under_its_train_name(monkeypatch):
     for name, entry in TRAINABLE.items():
         if name in ("subgoal-classifier", "video-diffusion", "grounding-refit", "trajectory-classifier", "transformer-bc",
-                    "gato", "trajectory-transformer", "action-diffuser", "saycan", "unipi"):
+                    "gato", "trajectory-transformer", "action-diffuser", "saycan", "unipi", "video-pretrained"):
             continue      # these load released inputs; their declarations are checked by the released weights' tests
         model, inputs = entry("paint-block", "ci")
         assert model.name == name and inputs == ()

@@ -126,7 +126,7 @@ def _unpatch(pixels: torch.Tensor, hw: tuple[int, int], patch: int) -> np.ndarra
 class PatchFeatures(nn.Module):
     """A frozen ViT as a frame encoder: uint8 (B,H,W,3) -> the mean of its patch tokens (MAE trains the patches,
     not the CLS token). With the released MAE's ViT: frame features learnt from the corpus alone, no domain's
-    labels (the video distance's candidate encoder: `visual.video_metrics`)."""
+    labels (the video distance's frame encoder: `visual.video_metrics.frame_encoder`)."""
 
     def __init__(self, vit: SmallViT):
         super().__init__()

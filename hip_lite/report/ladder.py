@@ -122,8 +122,7 @@ def _released_plans(env: str, n_cases: int = 100, seed: int = 0) -> dict:
     from hip_lite.visual import plan_evaluation as pe
     from hip_lite.visual.video_planner import VideoPlanner
 
-    cases = pe.unseen_subgoal_cases(env, 50, seed=seed)
-    chosen = [cases[i] for i in np.random.default_rng([seed, 1]).permutation(len(cases))[:n_cases]]
+    chosen = pe.drawn_cases(env, 50, n_cases, seed)
     planner = VideoPlanner.released(env, language.load_released())
     inverse_dynamics = inverse_dynamics_model.load_released(env, "resnet")
     plans, seconds = pe.plan_cases(planner, chosen, seed=seed)

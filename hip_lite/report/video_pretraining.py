@@ -79,8 +79,7 @@ def finetune(env: str, start: str, fraction: float, scale: str, planner: VideoPl
 def test_cases(env: str, scale: str) -> list:
     """The study's unseen subgoals: `cases` of those of `case_tasks` unseen tasks, in a fixed random order."""
     study = study_config(scale)
-    cases = pe.unseen_subgoal_cases(env, study.case_tasks, seed=0)
-    return [cases[i] for i in np.random.default_rng([0, 1]).permutation(len(cases))[:study.cases]]
+    return pe.drawn_cases(env, study.case_tasks, study.cases)
 
 
 def run_study(env: str, scale: str, workers: int = 1, progress: bool = False) -> dict:

@@ -51,6 +51,13 @@ def unseen_subgoal_cases(env_name: str, n_tasks: int, seed: int = 0, split: str 
     return cases
 
 
+def drawn_cases(env_name: str, n_tasks: int, n_cases: int, seed: int = 0) -> list[SubgoalCase]:
+    """`n_cases` of the subgoals of `n_tasks` unseen tasks (`unseen_subgoal_cases`) in a random order fixed by
+    `seed`: notebook 03's, the ladder's and the video pretraining study's test cases."""
+    cases = unseen_subgoal_cases(env_name, n_tasks, seed=seed)
+    return [cases[i] for i in np.random.default_rng([seed, 1]).permutation(len(cases))[:n_cases]]
+
+
 # What executing a plan did, best outcome first: the subgoal achieved; the oracle's object held but the
 # subgoal not achieved (dropped short, or carried to the wrong place); some other object held; nothing held.
 OUTCOMES = ("done", "misplaced", "wrong object", "no grasp")

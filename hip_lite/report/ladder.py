@@ -94,6 +94,9 @@ RUNGS = (
          "f_phi trains a second cycle on the rows of the 6,000 seen tasks D_video grew by and of 2,000 tasks' recovery "
          "clips, scenes a noisy execution leaves (after 5,000 steps it had learned its rows by heart, loss 0.10)",
          env="paint-block", task_level=True, scales=True),
+    Rung("longer video training (object-arrange)", "calibrated", "the video model trains 45 more minutes on the grown "
+                                                                 "D_video (its loss was still falling: 0.37 at step 13,695)",
+         env="object-arrange", scales=True),
 )
 # what a task-level rung keeps of the rung before it
 PLAN_FIELDS = ("plan_success", "outcomes", "pick_error_cm", "place_error_cm", "seconds_per_plan", "cases",

@@ -138,12 +138,15 @@ def _train(args) -> None:
 
 def _demo(args) -> None:
     from hip_lite import api   # lazy: fast start
+    from hip_lite.envs import get_domain
 
     _require(args.seed >= 0, "--seed must be non-negative")
     _require(args.goal is None or args.goal.strip() != "",
              "--goal is empty; give a goal text, or leave --goal out for the unseen task --seed draws")
     out = args.out or os.path.join(os.environ.get(RUNS_ENV_VAR, "runs"), "demo.gif")
     _check_gif_path(out)
+    if args.goal is not None:   # a goal the domain cannot read is refused before the planner's models load
+        get_domain(args.env).task_from_goal(args.goal, args.seed)
     episode = api.load(args.env, args.planner).run(args.goal, args.seed)
     path = episode.save_gif(out)
     print(f"goal: {episode.goal}\nplanner: {args.planner}\nsubgoals: {len(episode.subgoals)}, "

@@ -1,3 +1,7 @@
+import contextlib
+import io
+from types import SimpleNamespace
+
 import pytest
 
 from hip_lite.envs import get_domain
@@ -54,3 +58,17 @@ def ci_runs(tmp_path_factory):
         patch.setenv(var, str(value))
     yield root
     patch.undo()
+
+
+def cli_in_process(*args):
+    """`python -m hip_lite ARGS` in this process (a new interpreter per call cost ~2-3 s of imports each):
+    its exit status and what it printed. `test_cli.test_the_entry_point_runs_the_command_line` runs the real one."""
+    from hip_lite.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            status = main(list(args))
+        except SystemExit as exc:   # argparse's own errors and --help
+            status = exc.code
+    return SimpleNamespace(returncode=status, stdout=out.getvalue(), stderr=err.getvalue())

@@ -1,27 +1,14 @@
-import contextlib
-import io
 import json
 import re
 import subprocess
 import sys
-from types import SimpleNamespace
 
 import pytest
 
+from conftest import cli_in_process
 from hip_lite import REPO_ROOT
-from hip_lite.cli import main
 
-
-def run_cli(*args):
-    """`python -m hip_lite ARGS` in this process (a new interpreter per call cost ~2-3 s of imports each):
-    its exit status and what it printed. `test_the_entry_point_runs_the_command_line` runs the real one."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            status = main(list(args))
-        except SystemExit as exc:   # argparse's own errors and --help
-            status = exc.code
-    return SimpleNamespace(returncode=status, stdout=out.getvalue(), stderr=err.getvalue())
+run_cli = cli_in_process
 
 
 def run_cli_process(*args):

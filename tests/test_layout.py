@@ -59,15 +59,17 @@ def test_only_the_video_model_flushes_denormal_floats():
     (`visual.noise_model`); the other levels, the `train` registry, the planner registry and the report
     must not import it, or models that never trained with it (and notebooks 02 and 04) would compute differently.
     Nor may the baselines' policies: they read w as the video model does (`core.text`), not through it."""
-    probe = ("import importlib, sys, torch; importlib.import_module(sys.argv[1]); "
-             "print((torch.tensor([1e-39]) * 1.0).item() == 0.0)")
-    for module, flushes in [("hip_lite.models", False), ("hip_lite.planners", False), ("hip_lite.report.results", False),
-                            ("hip_lite.report.visualize", False), ("hip_lite.report.ladder", False),
-                            ("hip_lite.task.subgoal_classifier", False),
-                            ("hip_lite.action.inverse_dynamics", False), ("hip_lite.planners.policies", False),
-                            ("hip_lite.visual.noise_model", True)]:
-        out = subprocess.run([sys.executable, "-c", probe, module], capture_output=True, text=True, check=True)
-        assert out.stdout.strip() == str(flushes), module
+    # One interpreter imports the modules in turn (a new one each cost ~2 s): flushing, once on, stays on, so the
+    # first module that prints True is the one that switched it.
+    probe = ("import importlib, sys, torch\n"
+             "for module in sys.argv[1:]:\n"
+             "    importlib.import_module(module); print(module, (torch.tensor([1e-39]) * 1.0).item() == 0.0)")
+    keeps = ["hip_lite.models", "hip_lite.planners", "hip_lite.report.results", "hip_lite.report.visualize",
+             "hip_lite.report.ladder", "hip_lite.task.subgoal_classifier", "hip_lite.action.inverse_dynamics",
+             "hip_lite.planners.policies"]
+    out = subprocess.run([sys.executable, "-c", probe, *keeps, "hip_lite.visual.noise_model"], capture_output=True,
+                         text=True, check=True)
+    assert out.stdout.split("\n")[:-1] == [f"{m} False" for m in keeps] + ["hip_lite.visual.noise_model True"]
 
 
 def test_notebooks_name_the_installed_kernel_as_jupyter_does():

@@ -14,6 +14,7 @@ import warnings
 import pytest
 import torch
 
+from conftest import cli_in_process
 from hip_lite import PACKAGE_DIR, REPO_ROOT
 from hip_lite.core.cache import ArtifactCache
 from hip_lite.core.training import TrainingInterrupted, released_run, train_resumable, without_releases
@@ -36,6 +37,17 @@ HANG = 600   # s: a guard against a hung command, not a speed bound (a ci traini
 def run_cli(tmp_path, *args, timeout=HANG, **env):
     return subprocess.run([sys.executable, "-m", "hip_lite", *args], capture_output=True, text=True,
                           cwd=REPO_ROOT, timeout=timeout, env=cli_env(tmp_path, **env))
+
+
+def run_here(*args):
+    """`run_cli` in this process, for commands refused before they run (a new interpreter cost ~2.5 s of imports per
+    call); they must not have loaded the video model (it would flush denormal floats for every later test)."""
+    def flushing():
+        return (torch.tensor([1e-39]) * 1.0).item() == 0.0
+    before = flushing()
+    result = cli_in_process(*args)
+    assert before or not flushing(), f"{args} loaded the video model"
+    return result
 
 
 def one_line(stderr: str) -> str:
@@ -319,10 +331,11 @@ def test_an_extendable_run_keeps_the_checkpoint_it_continues_from(tmp_path):
 # --- 6. demo --out is checked before the episode runs ---------------------------------------------------
 @pytest.mark.parametrize("out, needle", [("{tmp}", "is a folder"), ("{tmp}/demo", "does not end in .gif"),
                                          ("{tmp}/file.txt/demo.gif", "which is a file, not a folder")])
-def test_demo_checks_the_output_path_first(tmp_path, out, needle):
+def test_demo_checks_the_output_path_first(isolated_outputs, out, needle):
+    tmp_path = isolated_outputs
     (tmp_path / "file.txt").write_text("")
     before = files_under(tmp_path)
-    result = run_cli(tmp_path, "demo", "--env", "paint-block", "--planner", "oracle", "--out", out.format(tmp=tmp_path))
+    result = run_here("demo", "--env", "paint-block", "--planner", "oracle", "--out", out.format(tmp=tmp_path))
     assert result.returncode == 2 and needle in one_line(result.stderr)
     assert files_under(tmp_path) == before
 
@@ -335,10 +348,12 @@ def test_demo_checks_the_output_path_first(tmp_path, out, needle):
     (["train", "language-model", "--env", "paint-block", "--workers", "0"], "--workers must be at least 1"),
     (["train", "language-model", "--env", "paint-block", "--scale", "ci", "--release"], "--release writes full-scale"),
     (["demo", "--env", "paint-block", "--goal", ""], "--goal is empty"),
+    (["demo", "--env", "paint-block", "--goal", "make tea"], "unknown word"),     # before HiP's models load
     (["reproduce", "--only", "99", "--out", "{tmp}/executed"], "no notebook matches"),
 ])
-def test_bad_values_are_refused_before_anything_runs(tmp_path, args, needle):
-    result = run_cli(tmp_path, *[a.format(tmp=tmp_path) for a in args])
+def test_bad_values_are_refused_before_anything_runs(isolated_outputs, args, needle):
+    tmp_path = isolated_outputs
+    result = run_here(*[a.format(tmp=tmp_path) for a in args])
     assert result.returncode == 2 and needle in one_line(result.stderr)
     assert files_under(tmp_path) == [] and not (tmp_path / "executed").exists()
 

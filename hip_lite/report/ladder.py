@@ -222,21 +222,22 @@ def ladder_lines(env: str, rows: list[dict]) -> list[str]:
     """`env`'s ladder as a table, rung by rung (`rung_summary`). A rung not measured before a measured one was
     not measured on its own (that domain's models were trained with it and the later changes together): it says
     so; one after the last measured rung gives the command that measures it."""
-    lines = [f"  {'rung':<18}{'plan success':>13}{'(oracle maps)':>14}{'hip':>8}{'oracle subgoals':>17}{'training min':>14}"]
-    measured = {row["name"]: row for row in rows}
     ladder = rungs_of(env)
+    w = max(len(r.name) for r in ladder) + 2     # the rung column fits the longest name
+    lines = [f"  {'rung':<{w}}{'plan success':>13}{'(oracle maps)':>14}{'hip':>8}{'oracle subgoals':>17}{'training min':>14}"]
+    measured = {row["name"]: row for row in rows}
     later = [i for i, r in enumerate(ladder) if r.name in measured]
     for i, r in enumerate(ladder):
         if r.name in measured:
             s = rung_summary(measured[r.name])
             given = "" if s["plan_success_oracle_maps"] is None else f"{s['plan_success_oracle_maps']:.0f}%"
-            lines.append(f"  {s['rung']:<18}{s['plan_success']:>12.0f}%{given:>14}{s['hip']:>7.1f}%"
+            lines.append(f"  {s['rung']:<{w}}{s['plan_success']:>12.0f}%{given:>14}{s['hip']:>7.1f}%"
                          f"{s['hip-oracle-subgoals']:>16.1f}%{s['training_minutes']:>14.0f}")
         elif later and i < later[-1]:
             together = ladder[min(j for j in later if j > i)].name
-            lines.append(f"  {r.name:<18}not on its own: in the models of rung '{together}', measured with it")
+            lines.append(f"  {r.name:<{w}}not on its own: in the models of rung '{together}', measured with it")
         else:
-            lines.append(f"  {r.name:<18}not measured yet: python -m hip_lite.report.ladder --env {env} --rung '{r.name}'")
+            lines.append(f"  {r.name:<{w}}not measured yet: python -m hip_lite.report.ladder --env {env} --rung '{r.name}'")
     return lines
 
 

@@ -49,12 +49,13 @@ def cost_lines(env: str, rows: list[dict]) -> list[str]:
     extrapolation, and a hopeful one, since returns fall as a model nears what its data can teach. The task
     level's points are those f_phi still loses (hip with oracle subgoals minus hip); the video and action levels',
     those HiP with oracle subgoals lacks of the paper's."""
-    lines = [f"  {'rung':<36}{'hip':>8}{'oracle subgoals':>17}{'training min added':>20}{'min per point':>15}"]
     costs = rung_costs(env, rows)
+    w = max([36] + [len(c["rung"]) + 2 for c in costs])    # the rung column fits the longest name
+    lines = [f"  {'rung':<{w}}{'hip':>8}{'oracle subgoals':>17}{'training min added':>20}{'min per point':>15}"]
     for c in costs:
         gain = c["hip"] if c["task_level"] else c["oracle subgoals"]
         per = f"{c['minutes'] / gain:.1f}" if gain > 0 else "-"
-        lines.append(f"  {c['rung']:<36}{c['hip']:>+7.1f} {c['oracle subgoals']:>+15.1f} {c['minutes']:>19.0f}{per:>15}")
+        lines.append(f"  {c['rung']:<{w}}{c['hip']:>+7.1f} {c['oracle subgoals']:>+15.1f} {c['minutes']:>19.0f}{per:>15}")
     if not costs:
         return lines
     last, paper = rung_summary(rows[-1]), domain_settings(env).paper_success[("hip-oracle-subgoals", "unseen")][0]

@@ -263,10 +263,9 @@ def test_pixel_tokens_from_a_later_cycle_join_a_trained_decoder_without_changing
     assert tp._cycles_before(replace(cfg, cycles=3)).pixel_tokens          # cycle 2 already had them
 
 
-def test_a_grown_cycle_reads_more_tasks_while_the_cycles_before_it_stay_as_released(monkeypatch, small_lm):
+def _data_of_each_cycle(monkeypatch, small_lm, cfg) -> list[tuple[int, int, list]]:
+    """(cycle, its recovery tasks, the (tasks, seed, recovery) sets it loads) for each cycle `cfg` trains."""
     from hip_lite.core.training import TrainLog, TrainResult
-    cfg = replace(tp.classifier_config("paint-block", "ci"), cycles=3, extra_tasks=2, grown_tasks=5, grown_from=3,
-                  grown_recovery_tasks=4)
     loaded, cycles = [], []
 
     class Loaded(Exception):
@@ -286,29 +285,48 @@ def test_a_grown_cycle_reads_more_tasks_while_the_cycles_before_it_stay_as_relea
     monkeypatch.setattr(tp, "classify_tensors", classify_tensors)
     monkeypatch.setattr(tp, "train_resumable", train_resumable)
     tp.train_classifier(cfg, small_lm)
+    return cycles
+
+
+def test_a_grown_cycle_reads_more_tasks_while_the_cycles_before_it_stay_as_released(monkeypatch, small_lm):
+    cfg = replace(tp.classifier_config("paint-block", "ci"), cycles=3, extra_tasks=2, grown_tasks=5, grown_from=3,
+                  grown_recovery_tasks=4)
     n, extra, own = cfg.train_tasks, (tp.EXTRA_SEED, False), (0, False)
     before = [(n, *own), (2, *extra)]
-    assert cycles == [(1, 0, before), (2, 0, before), (3, 4, [(n, *own), (5, *extra), (4, tp.RECOVERY_SEED, True)])]
+    assert _data_of_each_cycle(monkeypatch, small_lm, cfg) == \
+        [(1, 0, before), (2, 0, before), (3, 4, [(n, *own), (5, *extra), (4, tp.RECOVERY_SEED, True)])]
 
 
-def test_the_calibrated_object_arrange_f_phi_grows_from_its_five_cycles(monkeypatch):
+def test_recovery_rows_may_begin_a_cycle_after_the_grown_rows(monkeypatch, small_lm):
+    cfg = replace(tp.classifier_config("paint-block", "ci"), cycles=3, extra_tasks=2, grown_tasks=5, grown_from=2,
+                  grown_recovery_tasks=4, recovery_from=3)
+    n, own, grown = cfg.train_tasks, (0, False), (5, tp.EXTRA_SEED, False)
+    assert _data_of_each_cycle(monkeypatch, small_lm, cfg) == \
+        [(1, 0, [(n, *own), (2, tp.EXTRA_SEED, False)]), (2, 0, [(n, *own), grown]),
+         (3, 4, [(n, *own), grown, (4, tp.RECOVERY_SEED, True)])]
+
+
+def test_the_calibrated_object_arrange_f_phi_grows_from_its_five_cycles_then_reads_recovery_rows(monkeypatch):
     monkeypatch.setenv("HIP_LITE_SCENE", "calibrated")
     cfg = tp.classifier_config("object-arrange", "full")
-    tasks, first, _ = tp.GROWN["object-arrange"]
-    assert (cfg.cycles, cfg.grown_tasks, cfg.grown_from) == (first, tasks, first)
-    before = tp._cycles_before(cfg)      # the five cycles it continues: pixel tokens, no grown data
+    tasks, first, recovery, recovery_from = tp.GROWN["object-arrange"]
+    assert (cfg.cycles, cfg.grown_tasks, cfg.grown_from) == (recovery_from, tasks, first) and recovery_from > first
+    assert (cfg.grown_recovery_tasks, cfg.recovery_from) == (recovery, recovery_from) and recovery > 0
+    grown = tp._cycles_before(cfg)       # the released sixth cycle: grown rows, no recovery rows
+    assert grown == replace(cfg, cycles=first, grown_recovery_tasks=0, recovery_from=0)
+    before = tp._cycles_before(grown)    # the five cycles it continues: pixel tokens, no grown data
     assert before.cycles == tp.SCENE_TARGET_CYCLES["object-arrange"] == first - 1
     assert before.grown_tasks == 0 and before.pixel_tokens and before.extra_tasks == cfg.extra_tasks
-    assert tp.classifier_config("object-arrange", "ci").grown_tasks == 0
-
+    ci = tp.classifier_config("object-arrange", "ci")
+    assert (ci.grown_tasks, ci.grown_recovery_tasks, ci.recovery_from) == (0, 0, 0)
 
 
 def test_the_calibrated_paint_block_f_phi_grows_from_its_release_with_recovery_rows(monkeypatch):
     monkeypatch.setenv("HIP_LITE_SCENE", "calibrated")
     cfg = tp.classifier_config("paint-block", "full")
-    tasks, first, recovery = tp.GROWN["paint-block"]
+    tasks, first, recovery, recovery_from = tp.GROWN["paint-block"]
     assert (cfg.cycles, cfg.grown_tasks, cfg.grown_from, cfg.grown_recovery_tasks) == (first, tasks, first, recovery)
-    assert recovery > 0
+    assert recovery > 0 and recovery_from == 0     # read from the grown cycle on
     before = tp._cycles_before(cfg)      # the released single cycle: no grown data, no recovery rows
     assert (before.cycles, before.grown_tasks, before.grown_recovery_tasks) == (1, 0, 0)
     assert before == replace(cfg, cycles=1, grown_tasks=0, grown_from=1, grown_recovery_tasks=0)

@@ -97,6 +97,10 @@ RUNGS = (
     Rung("longer video training (object-arrange)", "calibrated", "the video model trains 45 more minutes on the grown "
                                                                  "D_video (its loss was still falling: 0.37 at step 13,695)",
          env="object-arrange", scales=True),
+    Rung("recovery rows (object-arrange)", "calibrated",
+         "f_phi trains a seventh cycle on its grown rows and the rows of 2,000 tasks' recovery clips, scenes a noisy "
+         "execution leaves (after a failed plan 68 % of its choices had been no valid next step)",
+         env="object-arrange", task_level=True, scales=True),
 )
 # what a task-level rung keeps of the rung before it
 PLAN_FIELDS = ("plan_success", "outcomes", "pick_error_cm", "place_error_cm", "seconds_per_plan", "cases",

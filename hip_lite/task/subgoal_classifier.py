@@ -64,17 +64,19 @@ class ClassifierConfig:
                                 # (so a trained f_phi takes them on, its pixel convolutions starting at zero)
     grown_tasks: int = 0      # > 0: the cycles from `grown_from` on read this many extra seen tasks instead of
     grown_from: int = 1       # `extra_tasks` (a trained f_phi continues on D_classify grown to the paper's size),
-    grown_recovery_tasks: int = 0   # and the rows of this many tasks' recovery clips (`visual.recovery_clips`)
+    grown_recovery_tasks: int = 0   # and the rows of this many tasks' recovery clips (`visual.recovery_clips`),
+    recovery_from: int = 0    # those from this cycle on (0: from `grown_from`)
 
 
 # Fields added after the first f_phi releases: left out of the identity at these values, so that
 # those releases (paint-block, kitchen-tasks) still load.
 _LATER_FIELDS = {"readout": "mlp", "mirror": False, "goal_context": True, "extra_tasks": 0, "aux_weight": 0.0,
                  "pixel_tokens": False, "cycles": 1, "pixel_tokens_from": 1, "grown_tasks": 0, "grown_from": 1,
-                 "grown_recovery_tasks": 0}
+                 "grown_recovery_tasks": 0, "recovery_from": 0}
 # Options a later cycle takes on: the field naming its first cycle, and the values the cycles before it have.
 _FROM_CYCLE = {"pixel_tokens_from": {"pixel_tokens": False, "pixel_tokens_from": 1},
-               "grown_from": {"grown_tasks": 0, "grown_from": 1, "grown_recovery_tasks": 0}}
+               "grown_from": {"grown_tasks": 0, "grown_from": 1, "grown_recovery_tasks": 0, "recovery_from": 0},
+               "recovery_from": {"grown_recovery_tasks": 0, "recovery_from": 0}}
 
 
 # The calibrated f_phi's steps with its scene targets. Paint-block's continues from its legacy release; their loss
@@ -94,8 +96,10 @@ PIXEL_TOKENS_FROM = {"object-arrange": 5}
 # (`grown_tasks`: ~52,000 rows; the paper's D_classify has 82,000). Paint-block's had learned its rows by heart too
 # (loss 0.10 after its 5,000 steps) and chose wrongly most often in the scenes a failed plan leaves, which no row of
 # the oracle's shows: a second cycle reads the 6,000 seen tasks D_video grew by and the rows of 2,000 tasks' recovery
-# clips (`visual.recovery_clips`). Per domain: (extra tasks, first cycle reading them, recovery clips' tasks).
-GROWN = {"object-arrange": (12000, 6, 0), "paint-block": (6000, 2, 2000)}
+# clips (`visual.recovery_clips`). Object-arrange's sixth cycle chose no valid next step on 68 % of its choices after a
+# failed plan (247 of 365): a seventh reads the rows of 2,000 tasks' recovery clips beside its grown rows.
+# Per domain: (extra tasks, first cycle reading them, recovery clips' tasks, first cycle reading those (0: the same)).
+GROWN = {"object-arrange": (12000, 6, 2000, 7), "paint-block": (6000, 2, 2000, 0)}
 
 
 def classifier_config(env: str, scale: str, train_tasks: int | None = None) -> ClassifierConfig:
@@ -109,13 +113,13 @@ def classifier_config(env: str, scale: str, train_tasks: int | None = None) -> C
         if env in PIXEL_TOKENS_FROM:
             full = replace(full, pixel_tokens=True, pixel_tokens_from=PIXEL_TOKENS_FROM[env])
         if env in GROWN:
-            grown_tasks, grown_from, recovery_tasks = GROWN[env]
-            full = replace(full, cycles=max(full.cycles, grown_from), grown_tasks=grown_tasks, grown_from=grown_from,
-                           grown_recovery_tasks=recovery_tasks)
+            grown_tasks, grown_from, recovery_tasks, recovery_from = GROWN[env]
+            full = replace(full, cycles=max(full.cycles, grown_from, recovery_from), grown_tasks=grown_tasks,
+                           grown_from=grown_from, grown_recovery_tasks=recovery_tasks, recovery_from=recovery_from)
     cfg = full if get_scale(scale).name == "full" else replace(full, train_tasks=get_scale(scale).train_tasks,
                                                                  steps=100, batch_size=32, extra_tasks=0, cycles=1,
                                                                  pixel_tokens_from=1, grown_tasks=0, grown_from=1,
-                                                                 grown_recovery_tasks=0)
+                                                                 grown_recovery_tasks=0, recovery_from=0)
     return cfg if train_tasks is None else replace(cfg, train_tasks=train_tasks)
 
 
@@ -251,7 +255,7 @@ def train_classifier(cfg: ClassifierConfig, lm: LanguageModel, minutes: float | 
     def make_loss(_):
         grown = cfg.cycles >= cfg.grown_from
         extra = cfg.grown_tasks if grown and cfg.grown_tasks else cfg.extra_tasks
-        recovery = cfg.grown_recovery_tasks if grown else 0
+        recovery = cfg.grown_recovery_tasks if cfg.cycles >= max(cfg.grown_from, cfg.recovery_from) else 0
         sets = [(cfg.train_tasks, cfg.seed, False)] + ([(extra, EXTRA_SEED, False)] if extra else []) \
             + ([(recovery, RECOVERY_SEED, True)] if recovery else [])
         datasets = [load_clips(cfg.env, n, seed, from_recovery, workers, cache) for n, seed, from_recovery in sets]

@@ -179,6 +179,14 @@ def test_a_task_level_rung_measures_hip_alone_and_keeps_the_rest_of_the_rung_bef
     assert row["loop"]["hip"]["success"] == [0.4, 0.4] and row["loop"]["hip-oracle-subgoals"] == oracle
     with pytest.raises(ValueError, match="alone"):
         ladder.measure(other, task_rung.name)
+    # the rung before's other models must be the released ones (a worktree holding an older video model is refused)
+    ladder.record(task_rung.env, {**ladder.rung_before(task_rung.env, task_rung.name),
+                                  "training_minutes": {"video_diffusion-x": 5.0, "subgoal_classifier-x": 1.0}})
+    monkeypatch.setattr(ladder, "training_minutes", lambda env: {"video_diffusion-x": 4.0, "subgoal_classifier-x": 2.0})
+    with pytest.raises(RuntimeError, match="not rung"):
+        ladder.measure(task_rung.env, task_rung.name)
+    monkeypatch.setattr(ladder, "training_minutes", lambda env: {"video_diffusion-x": 5.0, "subgoal_classifier-x": 2.0})
+    assert ladder.measure(task_rung.env, task_rung.name)["loop"]["hip"]["success"] == [0.4, 0.4]
 
 
 def test_a_rung_takes_more_seeds_of_its_closed_loop(tmp_path, monkeypatch):

@@ -177,6 +177,7 @@ def measure(env: str, name: str, loop_tasks: int = 50, seeds=(0,), workers: int 
     began = time.time()
     if r.task_level:
         before = rung_before(env, name)
+        _require_the_same_models_but_f_phi(env, before)
         row = {**{k: before[k] for k in PLAN_FIELDS if k in before}, "carried_from": before["name"],
                "loop": {**before["loop"], **closed_loop(env, before["loop_tasks"], before["seeds"], workers, ("hip",))},
                "loop_tasks": before["loop_tasks"], "seeds": before["seeds"]}
@@ -184,6 +185,17 @@ def measure(env: str, name: str, loop_tasks: int = 50, seeds=(0,), workers: int 
         row = {**plan_success(env), "loop": closed_loop(env, loop_tasks, seeds, workers), "loop_tasks": loop_tasks,
                "seeds": list(seeds)}
     return {**asdict(r), **row, "training_minutes": training_minutes(env), "seconds": round(time.time() - began, 1)}
+
+
+def _require_the_same_models_but_f_phi(env: str, before: dict) -> None:
+    """A task-level rung keeps the rung before's plans and oracle-subgoal loop: every released model but f_phi must be
+    that rung's (same training minutes), or its hip would read other models than those numbers."""
+    def besides_f_phi(minutes):
+        return {m: v for m, v in minutes.items() if not m.startswith("subgoal_classifier")}
+    now = training_minutes(env)
+    if besides_f_phi(now) != besides_f_phi(before.get("training_minutes", now)):
+        raise RuntimeError(f"the released models besides f_phi are not rung {before['name']!r}'s (their training "
+                           f"minutes differ: {besides_f_phi(now)} against {besides_f_phi(before['training_minutes'])})")
 
 
 def rung_before(env: str, name: str) -> dict:

@@ -60,6 +60,12 @@ def ci_runs(tmp_path_factory):
     patch.undo()
 
 
+def flushes_denormals() -> bool:
+    """Whether this process flushes denormal floats to zero (importing the video model switches it on: test_layout)."""
+    import torch
+    return (torch.tensor([1e-39]) * 1.0).item() == 0.0
+
+
 def cli_in_process(*args):
     """`python -m hip_lite ARGS` in this process (a new interpreter per call cost ~2-3 s of imports each):
     its exit status and what it printed. `test_cli.test_the_entry_point_runs_the_command_line` runs the real one."""

@@ -14,7 +14,7 @@ import warnings
 import pytest
 import torch
 
-from conftest import cli_in_process
+from conftest import cli_in_process, flushes_denormals
 from hip_lite import PACKAGE_DIR, REPO_ROOT
 from hip_lite.core.cache import ArtifactCache
 from hip_lite.core.training import TrainingInterrupted, released_run, train_resumable, without_releases
@@ -42,11 +42,9 @@ def run_cli(tmp_path, *args, timeout=HANG, **env):
 def run_here(*args):
     """`run_cli` in this process, for commands refused before they run (a new interpreter cost ~2.5 s of imports per
     call); they must not have loaded the video model (it would flush denormal floats for every later test)."""
-    def flushing():
-        return (torch.tensor([1e-39]) * 1.0).item() == 0.0
-    before = flushing()
+    before = flushes_denormals()
     result = cli_in_process(*args)
-    assert before or not flushing(), f"{args} loaded the video model"
+    assert before or not flushes_denormals(), f"{args} loaded the video model"
     return result
 
 

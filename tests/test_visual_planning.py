@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 import torch
 
+from conftest import flushes_denormals
 from hip_lite.action import inverse_dynamics
 from hip_lite.core.weights import WeightsError
 from hip_lite.envs import SETTINGS, get_domain
@@ -151,7 +152,7 @@ def test_noise_model_shapes_and_null_text():
 
 def test_the_video_model_flushes_denormal_floats():
     # set on importing visual.noise_model (above): a confident grounding map's denormals slow a CPU 1.5x
-    assert (torch.tensor([1e-39]) * 1.0).item() == 0.0
+    assert flushes_denormals()
     assert (torch.tensor([1e-37]) * 1.0).item() > 0.0
 
 

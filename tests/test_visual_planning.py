@@ -12,7 +12,7 @@ from hip_lite.envs import SETTINGS, get_domain
 from hip_lite.report import results
 from hip_lite.task import language
 from hip_lite.task.video_likelihood import elbo_choice, elbo_choice_generated
-from hip_lite.visual import diffusion, video_diffusion
+from hip_lite.visual import diffusion, noise_model, video_diffusion
 from hip_lite.visual import plan_evaluation as pe
 from hip_lite.visual import trajectory_classifier as tc
 from hip_lite.visual import video_autoencoder as vae
@@ -381,6 +381,23 @@ def test_a_grown_d_video_joins_both_sets_and_standardises_them_together(monkeypa
     assert len(d["z"]) == len(d["tokens"]) == 10 and d["cells"] is None
     assert d["mean"].flatten().tolist() == [3.0, 3.0]                        # 6 of the 10 clips at 5
     assert abs(float(d["z"].mean())) < 1e-6 and abs(float(d["z"].std()) - 1.0) < 0.05
+
+
+def test_each_step_of_d_videos_growth_trains_on_from_the_step_before(monkeypatch, tmp_path):
+    from hip_lite.core.cache import ArtifactCache
+    from hip_lite.core.training import TrainLog
+    monkeypatch.setattr(noise_model, "GROWN_TASKS", {"object-arrange": (5, 9)})
+    cfg = DiffusionConfig(env="object-arrange", extra_tasks=9)
+    assert [noise_model.fewer_tasks(replace(cfg, extra_tasks=n)).extra_tasks for n in (9, 7, 5)] == [5, 5, 0]
+    assert noise_model.fewer_tasks(replace(cfg, recovery_tasks=3)) == cfg
+    monkeypatch.setattr(video_diffusion, "identity", lambda cfg, autoencoder, lm: {"extra": cfg.extra_tasks})
+    cache = ArtifactCache(tmp_path)
+    for extra, steps in ((0, 100), (5, 200)):
+        cache.save("video_diffusion", {"extra": extra}, video_diffusion.CODE_VERSION,
+                   {"model": {"w": torch.full((1,), float(steps))}, "log": TrainLog([steps - 1], [0.0], [1.0])})
+    assert video_diffusion._from_fewer_tasks(cfg, None, None, video_diffusion.MODEL, cache)[1].steps_done == 200
+    cache.remove("video_diffusion", {"extra": 5}, video_diffusion.CODE_VERSION)   # no run of the step before: its own
+    assert video_diffusion._from_fewer_tasks(cfg, None, None, video_diffusion.MODEL, cache)[1].steps_done == 100
 
 
 def test_a_grown_d_video_continues_the_furthest_run_without_it(monkeypatch, tmp_path):

@@ -81,22 +81,31 @@ _DEFAULT_OMITTED = {"condition": "subgoal", "map_labels": "own", "extra_tasks": 
 STARTS = ("release", "scratch", "init")
 
 
-# D_video grown towards the paper's 100,000 clips, per calibrated domain: this many more seen tasks (seed
-# `envs.EXTRA_SEED`, the same tasks f_phi's grown cycle reads), trained on from the release without them
-GROWN_TASKS = {"object-arrange": 6000, "paint-block": 6000}
+# D_video grown towards the paper's 100,000 clips, per calibrated domain, in steps: this many more seen tasks
+# (seed `envs.EXTRA_SEED`, whose first ones f_phi's grown cycle reads); the last is the domain's, and each model
+# is trained on from the one of the step before (`fewer_tasks`), the first from the one without them
+GROWN_TASKS = {"object-arrange": (6000,), "paint-block": (6000,)}
 
 
 def diffusion_config(env: str, scale: str) -> DiffusionConfig:
     """`full` (the domain's step budget: `envs.SETTINGS`) or `ci` (a tiny net for 100 steps)."""
     full = DiffusionConfig(env=env, **domain_settings(env).diffusion)
     if calibrated(env):   # trained on from the release that read its own head's maps (`_from_own_maps`)
-        full = replace(full, map_labels="bilinear", extra_tasks=GROWN_TASKS.get(env, 0))
+        full = replace(full, map_labels="bilinear", extra_tasks=GROWN_TASKS.get(env, (0,))[-1])
     if get_scale(scale).name == "full":
         return full
     # ci: a tiny net for 100 steps; lr 1e-3 so that its loss visibly falls in that time (at 3e-4 it
     # fell 3% in 80 steps, 33% in 200)
     return replace(full, train_tasks=get_scale(scale).train_tasks, steps=100, batch_size=16, width=16, ema=0.99,
                    snapshot_every=50, lr=1e-3, extra_tasks=0, recovery_tasks=0)
+
+
+def fewer_tasks(cfg: DiffusionConfig) -> DiffusionConfig:
+    """The config of the model a grown one is trained on from: the same without its recovery clips, else with
+    D_video's step of growth before its own (`GROWN_TASKS`), else without extra tasks."""
+    if cfg.recovery_tasks:
+        return replace(cfg, recovery_tasks=0)
+    return replace(cfg, extra_tasks=max(n for n in (0, *GROWN_TASKS.get(cfg.env, ())) if n < cfg.extra_tasks))
 
 
 # --- the network ---------------------------------------------------------------------------------

@@ -23,7 +23,7 @@ from hip_lite.core.weights import WeightsError, fingerprint, load_if_released
 from hip_lite.envs import EXTRA_SEED
 from hip_lite.visual.grounding import bilinear_targets, dataset_cells, dataset_points, pretrain
 from hip_lite.visual.noise_model import (CODE_VERSION, STARTS, DiffusionConfig, VideoDiffusion,
-                                         diffusion_config, identity, net_from_ema)
+                                         diffusion_config, fewer_tasks, identity, net_from_ema)
 from hip_lite.visual.recovery_clips import RECOVERY_SEED, load_clips
 from hip_lite.visual.snapshots import release_snapshots, save_snapshot
 from hip_lite.visual.video_autoencoder import TriplaneAutoencoder, encode_video_dataset
@@ -137,12 +137,12 @@ def train_diffusion(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: 
 
 def _from_fewer_tasks(cfg: DiffusionConfig, autoencoder, lm, spec, cache: ArtifactCache) -> tuple[dict, TrainLog] | None:
     """A model on D_video grown by recovery clips continues the one without them, and one grown by `extra_tasks`
-    the one without those, with its log: its run in the cache (finished, or in progress: the furthest along), else
-    its release, else (recovery clips on grown data) the one before that. The data's standardisation is reset from
-    the grown data (`make_loss`): the same kind of scenes, so it moves little."""
+    the one of the size before (`fewer_tasks`), with its log: its run in the cache (finished, or in progress: the
+    furthest along), else its release, else the one before that. The data's standardisation is reset from the
+    grown data (`make_loss`): the same kind of scenes, so it moves little."""
     if not (cfg.recovery_tasks or cfg.extra_tasks):
         return None
-    fewer = replace(cfg, recovery_tasks=0) if cfg.recovery_tasks else replace(cfg, extra_tasks=0)
+    fewer = fewer_tasks(cfg)
     parent = identity(fewer, autoencoder, lm)
     runs = [run for name in ("video_diffusion", "video_diffusion.checkpoint")
             if (run := cache.load(name, parent, CODE_VERSION)) is not None]

@@ -101,6 +101,9 @@ RUNGS = (
          "f_phi trains a seventh cycle on its grown rows and the rows of 2,000 tasks' recovery clips, scenes a noisy "
          "execution leaves (after a failed plan 68 % of its choices had been no valid next step)",
          env="object-arrange", task_level=True, scales=True),
+    Rung("video data past 50,000 clips (object-arrange)", "calibrated",
+         "the video model trains on from its release for 45 minutes on D_video grown by the clips of 6,000 more seen "
+         "tasks (52,035 clips; was 27,996)", env="object-arrange", scales=True),
 )
 # what a task-level rung keeps of the rung before it
 PLAN_FIELDS = ("plan_success", "outcomes", "pick_error_cm", "place_error_cm", "seconds_per_plan", "cases",

@@ -383,6 +383,28 @@ def test_a_grown_d_video_joins_both_sets_and_standardises_them_together(monkeypa
     assert abs(float(d["z"].mean())) < 1e-6 and abs(float(d["z"].std()) - 1.0) < 0.05
 
 
+def test_grown_d_video_latents_encode_only_the_clips_past_a_cached_smaller_set(autoencoder, monkeypatch, tmp_path):
+    from types import SimpleNamespace
+    from hip_lite.core.cache import ArtifactCache
+    rng = np.random.default_rng(0)
+    videos = rng.integers(0, 255, (7, autoencoder.cfg.T, 48, 64, 3), dtype=np.uint8)
+    sizes = {1000: 3, 2000: 5, 3000: 7}        # clips of the first 1,000 / 2,000 / 3,000 tasks: a prefix each
+    monkeypatch.setattr(vae, "load_clips", lambda env, n, *a, **k: SimpleNamespace(
+        video=lambda: (videos[:sizes[n]], [f"w{i}" for i in range(sizes[n])])))
+    encoded = []
+    real = vae.encode_clips
+    monkeypatch.setattr(vae, "encode_clips", lambda ae, v, what="": encoded.append(len(v)) or real(ae, v, what))
+    cache = ArtifactCache(tmp_path)
+    small = vae.encode_video_dataset(autoencoder, "paint-block", 1000, seed=1, cache=cache)
+    grown = vae.encode_video_dataset(autoencoder, "paint-block", 3000, seed=1, cache=cache)
+    assert encoded == [3, 4] and grown["subgoals"] == [f"w{i}" for i in range(7)]
+    whole = real(autoencoder, videos)
+    assert torch.allclose(grown["z"], whole["z"], atol=1e-5) and torch.allclose(grown["first"], whole["first"], atol=1e-5)
+    assert torch.allclose(grown["std"], whole["std"], atol=1e-5) and torch.equal(grown["z"][:3], small["z"])
+    vae.encode_video_dataset(autoencoder, "paint-block", 3000, seed=1, cache=cache, recovery=True)
+    assert encoded[-1] == 7                    # recovery clips are not sharded: encoded whole
+
+
 def test_each_step_of_d_videos_growth_trains_on_from_the_step_before(monkeypatch, tmp_path):
     from hip_lite.core.cache import ArtifactCache
     from hip_lite.core.training import TrainLog

@@ -39,7 +39,7 @@ from hip_lite.core.scene import calibrated
 from hip_lite.core.training import TrainResult, train_resumable
 from hip_lite.core.weights import fingerprint
 from hip_lite.envs import domain_settings
-from hip_lite.envs.datasets import load_dataset
+from hip_lite.envs.datasets import SHARD_TASKS, load_dataset
 from hip_lite.visual.recovery_clips import load_clips
 
 CODE_VERSION = "video-autoencoder-2"  # 2: foreground-weighted loss
@@ -257,15 +257,32 @@ def encode_video_dataset(autoencoder: TriplaneAutoencoder, env: str, train_tasks
     cached per autoencoder weights, with the per-channel mean and std that standardise them (diffusion assumes
     unit-scale data)."""
     cache = cache or ArtifactCache()
-    config = {"env": env, "train_tasks": train_tasks, "seed": seed, "autoencoder": fingerprint(autoencoder),
-              **({"recovery": True} if recovery else {})}
-    hit = cache.load("video_latents", config, CODE_VERSION)
+    config = lambda n: {"env": env, "train_tasks": n, "seed": seed, "autoencoder": fingerprint(autoencoder),
+                        **({"recovery": True} if recovery else {})}
+    hit = cache.load("video_latents", config(train_tasks), CODE_VERSION)
     if hit is not None:
         return hit
     videos, subgoals = load_clips(env, train_tasks, seed, recovery, workers, cache).video()
-    latents = {**encode_clips(autoencoder, videos, f"clips of {env}"), "subgoals": list(subgoals)}
-    cache.save("video_latents", config, CODE_VERSION, latents)
+    prefix = None if recovery else _cached_prefix(cache, config, train_tasks)
+    done = 0 if prefix is None else len(prefix["z"])
+    new = encode_clips(autoencoder, videos[done:], f"clips of {env}")
+    if prefix is not None:
+        z = torch.cat([prefix["z"], new["z"]])
+        new = {"z": z, "first": torch.cat([prefix["first"], new["first"]]),
+               "mean": z.mean(dim=(0, 2, 3), keepdim=True), "std": z.std(dim=(0, 2, 3), keepdim=True)}
+    latents = {**new, "subgoals": list(subgoals)}
+    cache.save("video_latents", config(train_tasks), CODE_VERSION, latents)
     return latents
+
+
+def _cached_prefix(cache: ArtifactCache, config, train_tasks: int) -> dict | None:
+    """The cached latents of the largest smaller dataset of the same seed built in whole shards: its clips are
+    the first ones of this dataset (`datasets._large_dataset`), so only the rest need encoding (D_video grown
+    from 6,000 to 12,000 tasks: half the ~40 min)."""
+    for n in range((train_tasks - 1) // SHARD_TASKS * SHARD_TASKS, 0, -SHARD_TASKS):   # shard 0 is the 1,000-task set
+        if (hit := cache.load("video_latents", config(n), CODE_VERSION)) is not None:
+            return hit
+    return None
 
 
 def encode_clips(autoencoder: TriplaneAutoencoder, videos: np.ndarray, what: str = "clips") -> dict:

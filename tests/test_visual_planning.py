@@ -405,9 +405,15 @@ def test_grown_d_video_latents_encode_only_the_clips_past_a_cached_smaller_set(a
     assert encoded[-1] == 7                    # recovery clips are not sharded: encoded whole
 
 
+def _save_run(cache, name: str, identity: dict, steps: int, weight: float | None = None) -> None:
+    """A video-model run of `steps` steps in `cache` under `identity`, its one weight `steps` unless given."""
+    from hip_lite.core.training import TrainLog
+    cache.save(name, identity, video_diffusion.CODE_VERSION, {"model": {"w": torch.full((1,), float(
+        steps if weight is None else weight))}, "log": TrainLog([steps - 1], [0.0], [1.0])})
+
+
 def test_each_step_of_d_videos_growth_trains_on_from_the_step_before(monkeypatch, tmp_path):
     from hip_lite.core.cache import ArtifactCache
-    from hip_lite.core.training import TrainLog
     monkeypatch.setattr(noise_model, "GROWN_TASKS", {"object-arrange": (5, 9)})
     cfg = DiffusionConfig(env="object-arrange", extra_tasks=9)
     assert [noise_model.fewer_tasks(replace(cfg, extra_tasks=n)).extra_tasks for n in (9, 7, 5)] == [5, 5, 0]
@@ -415,8 +421,7 @@ def test_each_step_of_d_videos_growth_trains_on_from_the_step_before(monkeypatch
     monkeypatch.setattr(video_diffusion, "identity", lambda cfg, autoencoder, lm: {"extra": cfg.extra_tasks})
     cache = ArtifactCache(tmp_path)
     for extra, steps in ((0, 100), (5, 200)):
-        cache.save("video_diffusion", {"extra": extra}, video_diffusion.CODE_VERSION,
-                   {"model": {"w": torch.full((1,), float(steps))}, "log": TrainLog([steps - 1], [0.0], [1.0])})
+        _save_run(cache, "video_diffusion", {"extra": extra}, steps)
     assert video_diffusion._from_fewer_tasks(cfg, None, None, video_diffusion.MODEL, cache)[1].steps_done == 200
     cache.remove("video_diffusion", {"extra": 5}, video_diffusion.CODE_VERSION)   # no run of the step before: its own
     assert video_diffusion._from_fewer_tasks(cfg, None, None, video_diffusion.MODEL, cache)[1].steps_done == 100
@@ -424,24 +429,19 @@ def test_each_step_of_d_videos_growth_trains_on_from_the_step_before(monkeypatch
 
 def test_a_grown_d_video_continues_the_furthest_run_without_it(monkeypatch, tmp_path):
     from hip_lite.core.cache import ArtifactCache
-    from hip_lite.core.training import TrainLog
     monkeypatch.setattr(video_diffusion, "identity", lambda cfg, autoencoder, lm: {"extra": cfg.extra_tasks})
     cache, cfg = ArtifactCache(tmp_path), DiffusionConfig(env="object-arrange", extra_tasks=5)
     assert video_diffusion._from_fewer_tasks(replace(cfg, extra_tasks=0), None, None, video_diffusion.MODEL, cache) is None
     for name, steps in (("video_diffusion", 100), ("video_diffusion.checkpoint", 300)):
-        cache.save(name, {"extra": 0}, video_diffusion.CODE_VERSION,
-                   {"model": {"w": torch.full((1,), float(steps))}, "log": TrainLog([steps - 1], [0.0], [1.0])})
-    cache.save("video_diffusion.checkpoint", {"extra": 5}, video_diffusion.CODE_VERSION,   # not its parent
-               {"model": {"w": torch.zeros(1)}, "log": TrainLog([999], [0.0], [1.0])})
+        _save_run(cache, name, {"extra": 0}, steps)
+    _save_run(cache, "video_diffusion.checkpoint", {"extra": 5}, 1000, weight=0.0)   # not its parent
     state, log = video_diffusion._from_fewer_tasks(cfg, None, None, video_diffusion.MODEL, cache)
     assert log.steps_done == 300 and float(state["w"]) == 300.0
     monkeypatch.setattr(video_diffusion, "identity",        # recovery clips on grown data: the grown model, else
                         lambda cfg, autoencoder, lm: {"extra": cfg.extra_tasks, "recovery": cfg.recovery_tasks})
     with_recovery = replace(cfg, recovery_tasks=7)          # the model before it (the grown one has no run here)
     for name, steps in (("video_diffusion", 100), ("video_diffusion.checkpoint", 300)):
-        cache.save(name, {"extra": 0, "recovery": 0}, video_diffusion.CODE_VERSION,
-                   {"model": {"w": torch.full((1,), float(steps))}, "log": TrainLog([steps - 1], [0.0], [1.0])})
+        _save_run(cache, name, {"extra": 0, "recovery": 0}, steps)
     assert video_diffusion._from_fewer_tasks(with_recovery, None, None, video_diffusion.MODEL, cache)[1].steps_done == 300
-    cache.save("video_diffusion", {"extra": 5, "recovery": 0}, video_diffusion.CODE_VERSION,
-               {"model": {"w": torch.zeros(1)}, "log": TrainLog([399], [0.0], [1.0])})
+    _save_run(cache, "video_diffusion", {"extra": 5, "recovery": 0}, 400, weight=0.0)
     assert video_diffusion._from_fewer_tasks(with_recovery, None, None, video_diffusion.MODEL, cache)[1].steps_done == 400

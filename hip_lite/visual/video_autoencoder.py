@@ -268,8 +268,7 @@ def encode_video_dataset(autoencoder: TriplaneAutoencoder, env: str, train_tasks
     new = encode_clips(autoencoder, videos[done:], f"clips of {env}")
     if prefix is not None:
         z = torch.cat([prefix["z"], new["z"]])
-        new = {"z": z, "first": torch.cat([prefix["first"], new["first"]]),
-               "mean": z.mean(dim=(0, 2, 3), keepdim=True), "std": z.std(dim=(0, 2, 3), keepdim=True)}
+        new = {"z": z, "first": torch.cat([prefix["first"], new["first"]]), **latent_stats(z)}
     latents = {**new, "subgoals": list(subgoals)}
     cache.save("video_latents", config(train_tasks), CODE_VERSION, latents)
     return latents
@@ -294,8 +293,12 @@ def encode_clips(autoencoder: TriplaneAutoencoder, videos: np.ndarray, what: str
     parts = [(autoencoder.encode_numpy(chunk), autoencoder.encode_numpy(tiled_first_frames(chunk)))
              for chunk in (np.asarray(videos[i:i + ENCODE_CHUNK]) for i in starts)]
     z = torch.cat([zc for zc, _ in parts])
-    return {"z": z, "first": torch.cat([fc for _, fc in parts]),
-            "mean": z.mean(dim=(0, 2, 3), keepdim=True), "std": z.std(dim=(0, 2, 3), keepdim=True)}
+    return {"z": z, "first": torch.cat([fc for _, fc in parts]), **latent_stats(z)}
+
+
+def latent_stats(z: torch.Tensor) -> dict:
+    """The per-channel `mean` and `std` of latents `z` (N, C, H, W) that standardise them."""
+    return {"mean": z.mean(dim=(0, 2, 3), keepdim=True), "std": z.std(dim=(0, 2, 3), keepdim=True)}
 
 
 MODEL = TrainedModel("video-autoencoder", "video_autoencoder-{env}", config=autoencoder_config,

@@ -26,7 +26,7 @@ from hip_lite.visual.noise_model import (CODE_VERSION, STARTS, DiffusionConfig, 
                                          diffusion_config, fewer_tasks, identity, net_from_ema)
 from hip_lite.visual.recovery_clips import RECOVERY_SEED, load_clips
 from hip_lite.visual.snapshots import release_snapshots, save_snapshot
-from hip_lite.visual.video_autoencoder import TriplaneAutoencoder, encode_video_dataset
+from hip_lite.visual.video_autoencoder import TriplaneAutoencoder, encode_video_dataset, latent_stats
 
 HEAD_PRETRAIN_STEPS = 800      # the grounding head fitted alone before a grown model's joint training
 
@@ -42,10 +42,8 @@ def training_tensors(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm:
     parts = [_set_tensors(cfg, autoencoder, lm, n, seed, workers, cache, recovery) for n, seed, recovery in sets]
     joined = {k: None if parts[0][k] is None else torch.cat([part[k] for part in parts])
               for k in parts[0] if k not in ("mean", "std")}
-    if len(parts) == 1:
-        mean, std = parts[0]["mean"], parts[0]["std"]
-    else:
-        mean, std = joined["z"].mean(dim=(0, 2, 3), keepdim=True), joined["z"].std(dim=(0, 2, 3), keepdim=True)
+    stats = parts[0] if len(parts) == 1 else latent_stats(joined["z"])
+    mean, std = stats["mean"], stats["std"]
     standardise = lambda z: (z - mean) / std
     return {**joined, "mean": mean, "std": std, "z": standardise(joined["z"]), "first": standardise(joined["first"])}
 

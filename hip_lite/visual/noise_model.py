@@ -84,7 +84,7 @@ STARTS = ("release", "scratch", "init")
 # D_video grown towards the paper's 100,000 clips, per calibrated domain, in steps: this many more seen tasks
 # (seed `envs.EXTRA_SEED`, whose first ones f_phi's grown cycle reads); the last is the domain's, and each model
 # is trained on from the one of the step before (`fewer_tasks`), the first from the one without them
-GROWN_TASKS = {"object-arrange": (6000, 12000), "paint-block": (6000,)}
+GROWN_TASKS = {"object-arrange": (6000, 12000), "paint-block": (6000, 10000)}
 
 
 def diffusion_config(env: str, scale: str) -> DiffusionConfig:

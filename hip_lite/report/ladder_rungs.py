@@ -68,4 +68,7 @@ RUNGS = (
     Rung("video data past 50,000 clips (object-arrange)", "calibrated",
          "the video model trains on from its release for 45 minutes on D_video grown by the clips of 6,000 more seen "
          "tasks (52,035 clips; was 27,996)", env="object-arrange", scales=True),
+    Rung("video data past 50,000 clips (paint-block)", "calibrated",
+         "the video model trains on from its release to its budget of 48,000 steps on D_video grown by the clips of "
+         "4,000 more seen tasks (51,916 clips; was 32,986)", env="paint-block", scales=True),
 )

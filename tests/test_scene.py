@@ -145,6 +145,13 @@ def test_the_ladder_prices_each_rung_and_what_is_left_by_the_level_it_changed():
     # what is left: f_phi loses 62 - 30 = 32 points (at 1 minute a point); the video level lacks 79.6 - 62
     assert "task level (f_phi): 32.0 points" in lines[3] and "~32 training minutes" in lines[3]
     assert "video and action levels: 17.6 points; no rung of more data" in lines[4]
+    # a later rung of more data that bought nothing is named beside the rate of the last one that did
+    rows = [row("own statistics", 0.55, 0.60, {"video_diffusion-x": 100.0}),
+            row("grown video data (paint-block)", 0.60, 0.70, {"video_diffusion-x": 110.0}),
+            row("longer video training (paint-block)", 0.60, 0.68, {"video_diffusion-x": 120.0})]
+    lines = ladder_costs.cost_lines("paint-block", rows)
+    assert "11.6 points; at rung 'grown video data (paint-block)''s rate (1.0 min a point) ~12 training minutes " \
+           "(the later rung 'longer video training (paint-block)' moved it -2.0 in 10 min)" in lines[4]
 
 
 def test_a_task_level_rung_measures_hip_alone_and_keeps_the_rest_of_the_rung_before(tmp_path, monkeypatch):

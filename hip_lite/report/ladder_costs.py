@@ -45,8 +45,9 @@ def rung_costs(env: str, rows: list[dict]) -> list[dict]:
 def cost_lines(env: str, rows: list[dict]) -> list[str]:
     """What each rung's points cost in training minutes (per point of the level it changed: hip for f_phi, hip
     with oracle subgoals for the rest), and the points left to the paper per level, with what they would cost if
-    every further point came at the rate of that level's last rung of more data or training (`Rung.scales`): an
-    extrapolation, and a hopeful one, since returns fall as a model nears what its data can teach. The task
+    every further point came at the rate of that level's last rung of more data or training (`Rung.scales`) that
+    raised it (a later one that did not is named beside it): an extrapolation, and a hopeful one, since returns
+    fall as a model nears what its data can teach. The task
     level's points are those f_phi still loses (hip with oracle subgoals minus hip); the video and action levels',
     those HiP with oracle subgoals lacks of the paper's."""
     costs = rung_costs(env, rows)
@@ -62,11 +63,15 @@ def cost_lines(env: str, rows: list[dict]) -> list[str]:
     levels = (("task level (f_phi)", True, "hip", last["hip-oracle-subgoals"] - last["hip"]),
               ("video and action levels", False, "oracle subgoals", paper - last["hip-oracle-subgoals"]))
     for level, task_level, key, left in levels:
-        paid = [c for c in costs if c["task_level"] == task_level and c["scales"] and c["minutes"] > 0 and c[key] > 0]
+        scaled = [c for c in costs if c["task_level"] == task_level and c["scales"] and c["minutes"] > 0]
+        paid = [c for c in scaled if c[key] > 0]
         if paid:
             rate = paid[-1]["minutes"] / paid[-1][key]
             cost = f"at rung '{paid[-1]['rung']}''s rate ({rate:.1f} min a point) ~{left * rate:.0f} training minutes"
         else:
             cost = "no rung of more data or training has raised this level yet"
+        if paid and scaled[-1] is not paid[-1]:   # the latest such rung bought nothing: the rate is a hopeful one
+            later = scaled[-1]
+            cost += f" (the later rung '{later['rung']}' moved it {later[key]:+.1f} in {later['minutes']:.0f} min)"
         lines.append(f"  left at the {level}: {max(left, 0):.1f} points; {cost}")
     return lines

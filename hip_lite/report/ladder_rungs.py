@@ -71,4 +71,7 @@ RUNGS = (
     Rung("video data past 50,000 clips (paint-block)", "calibrated",
          "the video model trains on from its release to its budget of 48,000 steps on D_video grown by the clips of "
          "4,000 more seen tasks (51,916 clips; was 32,986)", env="paint-block", scales=True),
+    Rung("video training to its budget (object-arrange)", "calibrated",
+         "the video model trains on from its release to its budget of 32,000 steps on the same 52,035 clips (it had "
+         "trained 27,425; its loss was still falling)", env="object-arrange", scales=True),
 )

@@ -1,6 +1,6 @@
 """The ladder: what each change to the scene, the data or the models does to HiP, one change at a time.
 
-Every rung adds one change to the rung before and is measured the same way:
+Every rung (`ladder_rungs.RUNGS`) adds one change to the rung before and is measured the same way:
 - plan success on notebook 03's 100 unseen subgoals (one plan each, 25 DDIM steps, omega 4 / omega' 1,
   executed through the inverse dynamics from the state the oracle reaches), with what the failed plans did,
   and (`given_oracle_maps`) with the pick and place maps pointing where the oracle picks and places, on its

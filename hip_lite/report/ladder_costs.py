@@ -47,9 +47,8 @@ def cost_lines(env: str, rows: list[dict]) -> list[str]:
     with oracle subgoals for the rest), and the points left to the paper per level, with what they would cost if
     every further point came at the rate of that level's last rung of more data or training (`Rung.scales`) that
     raised it (a later one that did not is named beside it): an extrapolation, and a hopeful one, since returns
-    fall as a model nears what its data can teach. The task
-    level's points are those f_phi still loses (hip with oracle subgoals minus hip); the video and action levels',
-    those HiP with oracle subgoals lacks of the paper's."""
+    fall as a model nears what its data can teach. The task level's points are those f_phi still loses (hip with
+    oracle subgoals minus hip); the video and action levels', those HiP with oracle subgoals lacks of the paper's."""
     costs = rung_costs(env, rows)
     w = max([36] + [len(c["rung"]) + 2 for c in costs])    # the rung column fits the longest name
     lines = [f"  {'rung':<{w}}{'hip':>8}{'oracle subgoals':>17}{'training min added':>20}{'min per point':>15}"]

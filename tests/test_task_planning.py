@@ -306,6 +306,15 @@ def test_recovery_rows_may_begin_a_cycle_after_the_grown_rows(monkeypatch, small
          (3, 4, [(n, *own), grown, (4, tp.RECOVERY_SEED, True)])]
 
 
+def test_a_later_cycle_may_read_more_recovery_rows_while_the_one_before_stays_as_released(monkeypatch, small_lm):
+    cfg = replace(tp.classifier_config("paint-block", "ci"), cycles=3, extra_tasks=2, grown_tasks=5, grown_from=2,
+                  grown_recovery_tasks=4, more_recovery_tasks=7, more_recovery_from=3)
+    n, own, grown = cfg.train_tasks, (0, False), (5, tp.EXTRA_SEED, False)
+    assert _data_of_each_cycle(monkeypatch, small_lm, cfg) == \
+        [(1, 0, [(n, *own), (2, tp.EXTRA_SEED, False)]), (2, 4, [(n, *own), grown, (4, tp.RECOVERY_SEED, True)]),
+         (3, 4, [(n, *own), grown, (7, tp.RECOVERY_SEED, True)])]
+
+
 def test_the_calibrated_object_arrange_f_phi_grows_from_its_five_cycles_then_reads_recovery_rows(monkeypatch):
     monkeypatch.setenv("HIP_LITE_SCENE", "calibrated")
     cfg = tp.classifier_config("object-arrange", "full")
@@ -321,17 +330,21 @@ def test_the_calibrated_object_arrange_f_phi_grows_from_its_five_cycles_then_rea
     assert (ci.grown_tasks, ci.grown_recovery_tasks, ci.recovery_from) == (0, 0, 0)
 
 
-def test_the_calibrated_paint_block_f_phi_grows_from_its_release_with_recovery_rows(monkeypatch):
+def test_the_calibrated_paint_block_f_phi_grows_from_its_release_with_recovery_rows_then_more(monkeypatch):
     monkeypatch.setenv("HIP_LITE_SCENE", "calibrated")
     cfg = tp.classifier_config("paint-block", "full")
+    more, third = tp.MORE_RECOVERY["paint-block"]
+    assert (cfg.cycles, cfg.more_recovery_tasks, cfg.more_recovery_from) == (third, more, third)
+    cfg = tp._cycles_before(cfg)         # the second cycle, as released: its 2,000 tasks' recovery rows
+    assert (cfg.more_recovery_tasks, cfg.more_recovery_from) == (0, 1)
     tasks, first, recovery, recovery_from = tp.GROWN["paint-block"]
     assert (cfg.cycles, cfg.grown_tasks, cfg.grown_from, cfg.grown_recovery_tasks) == (first, tasks, first, recovery)
-    assert recovery > 0 and recovery_from == 0     # read from the grown cycle on
+    assert recovery > 0 and recovery_from == 0 and more > recovery   # read from the grown cycle on
     before = tp._cycles_before(cfg)      # the released single cycle: no grown data, no recovery rows
     assert (before.cycles, before.grown_tasks, before.grown_recovery_tasks) == (1, 0, 0)
     assert before == replace(cfg, cycles=1, grown_tasks=0, grown_from=1, grown_recovery_tasks=0)
     ci = tp.classifier_config("paint-block", "ci")
-    assert (ci.cycles, ci.grown_tasks, ci.grown_recovery_tasks) == (1, 0, 0)
+    assert (ci.cycles, ci.grown_tasks, ci.grown_recovery_tasks, ci.more_recovery_tasks) == (1, 0, 0, 0)
 
 
 def test_the_calibrated_f_phi_reads_the_refit_heads_extra_tasks(monkeypatch):

@@ -74,4 +74,7 @@ RUNGS = (
     Rung("video training to its budget (object-arrange)", "calibrated",
          "the video model trains on from its release to its budget of 32,000 steps on the same 52,035 clips (it had "
          "trained 27,425; its loss was still falling)", env="object-arrange", scales=True),
+    Rung("more recovery rows (paint-block)", "calibrated",
+         "f_phi trains a third cycle on its grown rows and the rows of 4,000 tasks' recovery clips (was 2,000; 113 of "
+         "hip's 142 invalid choices had come after a failed plan)", env="paint-block", task_level=True, scales=True),
 )

@@ -66,17 +66,19 @@ class ClassifierConfig:
     grown_from: int = 1       # `extra_tasks` (a trained f_phi continues on D_classify grown to the paper's size),
     grown_recovery_tasks: int = 0   # and the rows of this many tasks' recovery clips (`visual.recovery_clips`),
     recovery_from: int = 0    # those from this cycle on (0: from `grown_from`)
+    more_recovery_tasks: int = 0   # > 0: from cycle `more_recovery_from` on, this many tasks' recovery clips
+    more_recovery_from: int = 1
 
 
-# Fields added after the first f_phi releases: left out of the identity at these values, so that
-# those releases (paint-block, kitchen-tasks) still load.
+# Fields added after the first f_phi releases: left out of the identity at these values (so those releases load).
 _LATER_FIELDS = {"readout": "mlp", "mirror": False, "goal_context": True, "extra_tasks": 0, "aux_weight": 0.0,
                  "pixel_tokens": False, "cycles": 1, "pixel_tokens_from": 1, "grown_tasks": 0, "grown_from": 1,
-                 "grown_recovery_tasks": 0, "recovery_from": 0}
+                 "grown_recovery_tasks": 0, "recovery_from": 0, "more_recovery_tasks": 0, "more_recovery_from": 1}
 # Options a later cycle takes on: the field naming its first cycle, and the values the cycles before it have.
 _FROM_CYCLE = {"pixel_tokens_from": {"pixel_tokens": False, "pixel_tokens_from": 1},
                "grown_from": {"grown_tasks": 0, "grown_from": 1, "grown_recovery_tasks": 0, "recovery_from": 0},
-               "recovery_from": {"grown_recovery_tasks": 0, "recovery_from": 0}}
+               "recovery_from": {"grown_recovery_tasks": 0, "recovery_from": 0},
+               "more_recovery_from": {"more_recovery_tasks": 0, "more_recovery_from": 1}}
 
 
 # The calibrated f_phi's steps with its scene targets. Paint-block's continues from its legacy release; their loss
@@ -100,6 +102,9 @@ PIXEL_TOKENS_FROM = {"object-arrange": 5}
 # failed plan (247 of 365): a seventh reads the rows of 2,000 tasks' recovery clips beside its grown rows.
 # Per domain: (extra tasks, first cycle reading them, recovery clips' tasks, first cycle reading those (0: the same)).
 GROWN = {"object-arrange": (12000, 6, 2000, 7), "paint-block": (6000, 2, 2000, 0)}
+# Paint-block's second cycle chose as well as the oracle on its rows, but 113 of hip's 142 invalid choices came after
+# a failed plan: a third reads twice the tasks' recovery clips. Per domain: (tasks, first cycle reading them).
+MORE_RECOVERY = {"paint-block": (4000, 3)}
 
 
 def classifier_config(env: str, scale: str, train_tasks: int | None = None) -> ClassifierConfig:
@@ -116,10 +121,14 @@ def classifier_config(env: str, scale: str, train_tasks: int | None = None) -> C
             grown_tasks, grown_from, recovery_tasks, recovery_from = GROWN[env]
             full = replace(full, cycles=max(full.cycles, grown_from, recovery_from), grown_tasks=grown_tasks,
                            grown_from=grown_from, grown_recovery_tasks=recovery_tasks, recovery_from=recovery_from)
+        if env in MORE_RECOVERY:
+            tasks, first = MORE_RECOVERY[env]
+            full = replace(full, cycles=max(full.cycles, first), more_recovery_tasks=tasks, more_recovery_from=first)
     cfg = full if get_scale(scale).name == "full" else replace(full, train_tasks=get_scale(scale).train_tasks,
                                                                  steps=100, batch_size=32, extra_tasks=0, cycles=1,
                                                                  pixel_tokens_from=1, grown_tasks=0, grown_from=1,
-                                                                 grown_recovery_tasks=0, recovery_from=0)
+                                                                 grown_recovery_tasks=0, recovery_from=0,
+                                                                 more_recovery_tasks=0, more_recovery_from=1)
     return cfg if train_tasks is None else replace(cfg, train_tasks=train_tasks)
 
 
@@ -256,6 +265,8 @@ def train_classifier(cfg: ClassifierConfig, lm: LanguageModel, minutes: float | 
         grown = cfg.cycles >= cfg.grown_from
         extra = cfg.grown_tasks if grown and cfg.grown_tasks else cfg.extra_tasks
         recovery = cfg.grown_recovery_tasks if cfg.cycles >= max(cfg.grown_from, cfg.recovery_from) else 0
+        if cfg.more_recovery_tasks and cfg.cycles >= cfg.more_recovery_from:
+            recovery = cfg.more_recovery_tasks
         sets = [(cfg.train_tasks, cfg.seed, False)] + ([(extra, EXTRA_SEED, False)] if extra else []) \
             + ([(recovery, RECOVERY_SEED, True)] if recovery else [])
         datasets = [load_clips(cfg.env, n, seed, from_recovery, workers, cache) for n, seed, from_recovery in sets]
@@ -414,7 +425,6 @@ def evaluate_selection(model: nn.Module, text: TextFeatures, proposer: LMPropose
             "first_rows_lm_valid": float(valid_lm[first].mean()), "first_rows": int(first.sum()),
             "coverage": float(np.mean(covered)), "malformed_rate": proposer.malformed / max(proposer.samples, 1),
             "rows": len(data), "failures": failures, "errors": int((~valid_lm).sum())}
-
 
 
 def _identity(cfg: ClassifierConfig, model: nn.Module, lm: LanguageModel) -> dict:

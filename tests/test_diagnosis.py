@@ -168,8 +168,10 @@ def test_a_judged_episode_tells_a_scene_no_step_can_finish(paint_block):
     task = paint_block.sample_tasks("unseen", 1, 0)[0]
     assert "place white block in gray bowl" in paint_block.plan_of(task)    # the white block is to be painted gray
     with paint_block.make_env() as env:
-        episode = run_episode(paint_block, env, DoesFirst("place white block in red bowl"), task, judge=True)
-    # painted red first (not a valid step, judged in the scene before it); from then on no step of the plan is valid
+        env.reset(task)   # a bowl of this scene's layout whose colour the goal does not ask for
+        wrong = next(c for c in env.bowls.values() if f"place white block in {c} bowl" not in paint_block.plan_of(task))
+        episode = run_episode(paint_block, env, DoesFirst(f"place white block in {wrong} bowl"), task, judge=True)
+    # painted a wrong colour first (not a valid step, judged in the scene before it); from then on no step of the plan is valid
     assert episode.valid[0] is False and episode.recoverable[0] is True and episode.completed[0]
     assert len(episode.subgoals) > 1 and not any(episode.recoverable[1:]) and episode.success < 1.0
     ends = dead_ends([{"results": [episode.as_dict()]}])

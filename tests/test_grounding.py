@@ -278,8 +278,8 @@ def test_a_model_trained_on_point_maps_reads_the_refit_heads_as_point_maps():
 
 @pytest.mark.slow
 def test_the_released_planner_reads_the_refit_pick_and_place_maps():
-    """Paint-block's released planner takes its pick and place maps from the refit pixel head and the
-    free ones from the video model's head; kitchen-tasks has no refit and keeps its own."""
+    """Paint-block's released planner takes its pick and place maps from the refit pixel head (as maps of the points
+    they name, on the calibrated scene) and the free ones from the video model's head; kitchen-tasks has no refit."""
     planner = vp.VideoPlanner.released("paint-block", language.load_released())
     assert isinstance(planner.pick_place_head, grounding.PixelGroundingHead)
     domain = get_domain("paint-block")
@@ -289,6 +289,8 @@ def test_the_released_planner_reads_the_refit_pick_and_place_maps():
     first, text, mask = planner.conditioning(observation[None], [subgoal])
     logits = planner.grounding_logits(observation[None], first, text, mask)
     refit = planner.pick_place_head.logits(grounding.frame_pixels(observation[None]), text, mask)
+    if planner.model.cfg.map_labels == "bilinear":   # a model trained on maps of points reads the refit's as such
+        refit = grounding.point_logits(refit)
     assert torch.equal(logits[:, :2], refit)
     assert torch.equal(logits[:, 2:], planner.model.ema.grounding.logits(first, text, mask)[:, 2:])
     assert grounding_refit.load_released("kitchen-tasks", planner.tokens.lm) is None

@@ -57,12 +57,13 @@ def test_a_model_for_every_domain_names_any_domain_in_its_retrain_command():
     assert lm_like.retrain_command("kitchen-tasks") == "python -m hip_lite train language-model --env paint-block --scale full --release"
 
 
-def test_a_calibrated_scene_model_names_its_scene_in_its_retrain_command(monkeypatch):
-    monkeypatch.setenv("HIP_LITE_SCENE", "calibrated")
+def test_a_model_of_a_scene_other_than_the_default_names_its_scene_in_its_retrain_command(monkeypatch):
     lm_like = TrainedModel("language-model", "language_model", config=None, build=None, identity=None, train=None)
-    assert _tiny().retrain_command("paint-block").startswith("HIP_LITE_SCENE=calibrated python -m hip_lite train")
-    assert _tiny().retrain_command("kitchen-tasks").startswith("python -m")      # one scene only
-    assert lm_like.retrain_command().startswith("python -m")                      # read by every scene
+    for scene, prefix in (("calibrated", ""), ("legacy", "HIP_LITE_SCENE=legacy "), ("compliant", "HIP_LITE_SCENE=legacy ")):
+        monkeypatch.setenv("HIP_LITE_SCENE", scene)        # the compliant cup reads the legacy models
+        assert _tiny().retrain_command("paint-block") == f"{prefix}python -m hip_lite train tiny-model --env paint-block --scale full --release"
+        assert _tiny().retrain_command("kitchen-tasks").startswith("python -m")      # one scene only
+        assert lm_like.retrain_command().startswith("python -m")                      # read by every scene
 
 
 def test_the_release_guard():

@@ -17,11 +17,13 @@ import torch
 from conftest import cli_in_process, flushes_denormals
 from hip_lite import PACKAGE_DIR, REPO_ROOT
 from hip_lite.core.cache import ArtifactCache
+from hip_lite.core.scene import tagged_weights_name
 from hip_lite.core.training import TrainingInterrupted, released_run, train_resumable, without_releases
 from hip_lite.core.weights import CorruptWeightsError, save_weights
 from hip_lite.task.language import language_model_config
 
-ID_WEIGHTS = "inverse_dynamics-paint-block-resnet"   # released, and checked before any data is generated
+# released, and checked before any data is generated (the release of the scene these processes build)
+ID_WEIGHTS = tagged_weights_name("inverse_dynamics-paint-block-resnet")
 TRAIN_ID_FULL = ("train", "inverse-dynamics-resnet", "--env", "paint-block", "--scale", "full")
 
 

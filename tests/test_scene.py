@@ -22,6 +22,7 @@ def test_a_compliant_cup_reaches_under_its_face_and_gives_way(paint_block, paint
     robot, block = paint_env.robot, paint_env.graspable_bodies()[0]
     x, y, z = paint_env.pose(block)
     top = z + BLOCK / 2
+    robot.suction_stroke = 0.0                                       # the legacy scene's rigid cup
     _drive(paint_env, robot, (x, y, top + 0.02), 1.0)
     assert robot.grasped() is None                                   # a rigid cup 2 cm above holds nothing
     _drive(paint_env, robot, (x, y, 0.15), 0.0)
@@ -89,10 +90,12 @@ def test_a_calibrated_model_starts_from_the_legacy_release_and_trains_its_budget
     from hip_lite.core.training import legacy_start, train_resumable
 
     monkeypatch.setenv(scene.SCENE_ENV_VAR, "calibrated")
-    state, log = legacy_start("inverse_dynamics-paint-block-resnet", {"env": "paint-block"})
+    full = {"env": "paint-block", "train_tasks": 1000}                     # the legacy release's own size
+    state, log = legacy_start("inverse_dynamics-paint-block-resnet", full)
     assert log.start_only and log.steps_done == 0 and state                   # the legacy release, as a start
-    assert legacy_start("inverse_dynamics-paint-block-resnet", {"env": "paint-block", "autoencoder": "x"}) is None
-    assert legacy_start("inverse_dynamics-kitchen-tasks-resnet", {"env": "kitchen-tasks"}) is None
+    assert legacy_start("inverse_dynamics-paint-block-resnet", {**full, "autoencoder": "x"}) is None
+    assert legacy_start("inverse_dynamics-kitchen-tasks-resnet", {**full, "env": "kitchen-tasks"}) is None
+    assert legacy_start("inverse_dynamics-paint-block-resnet", {**full, "train_tasks": 16}) is None   # a ci run
 
     model = torch.nn.Linear(2, 1)
     start = {k: torch.zeros_like(v) for k, v in model.state_dict().items()}

@@ -150,7 +150,8 @@ def test_text_features_without_the_goal_read_the_candidate_alone(small_lm):
 def test_classifier_shapes_masking_and_order_equivariance(kind, readout, pixel_tokens):
     torch.manual_seed(0)
     encoder = replace(tp.ClassifierConfig().encoder, width=8, kind=kind)
-    cfg = replace(tp.classifier_config("paint-block", "ci"), encoder=encoder, readout=readout, pixel_tokens=pixel_tokens)
+    cfg = replace(tp.classifier_config("paint-block", "ci"), encoder=encoder, readout=readout, pixel_tokens=pixel_tokens,
+                  aux_weight=0.0)   # paint-block's scene targets are per row, which the decoder does not predict
     model = tp.make_classifier(cfg, goal_dim=16, candidate_dim=24).eval()
     images = torch.randint(0, 255, (3, 48, 64, 3), dtype=torch.uint8)
     goal, cands = torch.randn(3, 16), torch.randn(3, 6, 24)
@@ -194,7 +195,8 @@ def test_unknown_readout_is_named():
         tp.make_classifier(replace(tp.ClassifierConfig(), readout="lstm"), 16, 24)
 
 
-def test_later_config_fields_leave_older_identities_alone(small_lm):
+def test_later_config_fields_leave_older_identities_alone(monkeypatch, small_lm):
+    monkeypatch.setenv("HIP_LITE_SCENE", "legacy")      # the first releases' scene
     cfg = tp.classifier_config("paint-block", "full")
     plain = tp._identity(cfg, tp.make_classifier(cfg, 4, 4), small_lm)
     assert "readout" not in plain and "mirror" not in plain      # the released paint-block f_phi still loads
@@ -234,7 +236,7 @@ def test_a_later_cycle_starts_from_the_weights_the_cycle_before_ends_with(monkey
 def test_pixel_tokens_from_a_later_cycle_join_a_trained_decoder_without_changing_its_choices(monkeypatch, small_lm):
     from hip_lite.core.training import TrainLog, TrainResult
     cfg = replace(tp.classifier_config("paint-block", "ci"), readout="decoder", cycles=2, pixel_tokens=True,
-                  pixel_tokens_from=2)
+                  pixel_tokens_from=2, aux_weight=0.0)
     started, trained = [], {}
 
     def train_resumable(name, identity, code, model, make_loss, steps, *args, warm_start=None, **kwargs):
@@ -466,7 +468,7 @@ def test_scene_readings_score_the_scene_head_against_the_targets(arrange):
 
 @pytest.mark.parametrize("pixel_tokens", [False, True])
 def test_decoder_keeps_its_pretrained_frame_encoder_frozen(pixel_tokens):
-    cfg = replace(tp.classifier_config("paint-block", "ci"), readout="decoder", pixel_tokens=pixel_tokens)
+    cfg = replace(tp.classifier_config("paint-block", "ci"), readout="decoder", pixel_tokens=pixel_tokens, aux_weight=0.0)
     model = tp.make_classifier(cfg, 16, 24)
     before = {k: v.clone() for k, v in model.frames.state_dict().items()}
     opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-2)

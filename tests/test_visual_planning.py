@@ -7,6 +7,7 @@ import torch
 
 from conftest import flushes_denormals
 from hip_lite.action import inverse_dynamics
+from hip_lite.core.scene import calibrated
 from hip_lite.core.weights import WeightsError
 from hip_lite.envs import SETTINGS, get_domain
 from hip_lite.report import results
@@ -176,9 +177,10 @@ def test_trajectory_classifier_shapes():
 @pytest.mark.slow
 @pytest.mark.parametrize("env", ["object-arrange", "kitchen-tasks"])
 def test_video_distance_ranks_the_known_cases(env):
-    """Real < its autoencoder round trip < the released model < an early snapshot < an untrained model,
-    shuffled frames worse than real, another case's real video at chance (1), in the corpus-trained MAE features
-    (both domains' early snapshots ship with the weights)."""
+    """Real < its autoencoder round trip < the released model < an early snapshot < an untrained model (on the
+    calibrated scene: the early snapshot trained on from the legacy release, so only < untrained), shuffled frames
+    worse than real, another case's real video at chance (1), in the corpus-trained MAE features (both domains'
+    early snapshots ship with the weights)."""
     lm = language.load_released()
     cases = pe.unseen_subgoal_cases(env, 2)[:8]
     real = np.stack([c.oracle_video for c in cases])
@@ -198,8 +200,13 @@ def test_video_distance_ranks_the_known_cases(env):
         ("untrained", plans(untrained)), ("shuffled", shuffled_frames(real, np.random.default_rng(0))),
         ("another case", another_case(real)), ("still", still_frames(real))]}
     assert distance["real"] == 0.0 and distance["another case"] == pytest.approx(1.0)
-    assert distance["roundtrip"] < distance["released"] < distance["early"] < distance["untrained"], distance
-    assert distance["untrained"] > 1.0 and distance["still"] > distance["shuffled"] > distance["released"], distance
+    # a calibrated model's first snapshot is 4,000 steps on from the legacy release, not early in its training
+    trained = ["released"] if calibrated(env) else ["released", "early"]
+    ranked = [distance[k] for k in ["roundtrip", *trained, "untrained"]]
+    assert ranked == sorted(ranked) and distance["early"] < distance["untrained"], distance
+    # still and shuffled frames are both further than the released plans; which of the two is further depends on the
+    # scene (legacy object-arrange: still; calibrated, whose larger objects move more pixels: shuffled)
+    assert distance["untrained"] > 1.0 and min(distance["still"], distance["shuffled"]) > distance["released"], distance
     with pytest.raises(ValueError, match="N >= 2"):
         video_distance(encoder, real[:1], real[:1])
 

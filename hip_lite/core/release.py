@@ -16,7 +16,7 @@ from typing import Any, Callable
 from torch import nn
 
 from hip_lite.core.scales import get_scale
-from hip_lite.core.scene import SCENE_ENV_VAR, calibrated
+from hip_lite.core.scene import command_prefix
 from hip_lite.core.training import TrainResult, released_run
 from hip_lite.core.weights import is_released, load_weights, save_weights, weights_info
 
@@ -56,7 +56,7 @@ class TrainedModel:
         """The command that trains and releases these weights, named in every error about them."""
         per_domain = "{env}" in self.weights
         env = env if per_domain else ANY_ENV
-        scene = f"{SCENE_ENV_VAR}=calibrated " if per_domain and calibrated(env) else ""   # its scene's own model
+        scene = command_prefix(env) if per_domain else ""   # its scene's own model
         return f"{scene}python -m hip_lite train {self.name} --env {env} --scale full --release"
 
     def warm_start(self, identity: dict, env: str | None = None) -> Callable:

@@ -8,10 +8,10 @@ often fails (`pixel_tolerance`, notebook 00). Two changes, measured one at a tim
 - "calibrated": the compliant cup, and every object 1.25 times larger (the goal tolerances with it, in
   proportion); the workspace and the camera stay. Every model of the two domains is retrained on it.
 
-Until the calibrated models are all released the default stays legacy and the others are opt-in
-(`HIP_LITE_SCENE=calibrated`). Whatever is trained on the calibrated scene is kept apart: its cache
-keys carry the scene's name, and so do its released weights (`<name>@calibrated`). Kitchen-tasks has
-one scene only.
+The calibrated scene is the default, since hip's models on it are released and trained to their budgets; the
+others are opt-in (`HIP_LITE_SCENE=legacy`, `HIP_LITE_SCENE=compliant`), the legacy one with its own releases.
+Whatever is trained on the calibrated scene is kept apart: its cache keys carry the scene's name, and so do its
+released weights (`<name>@calibrated`). Kitchen-tasks has one scene only.
 """
 from __future__ import annotations
 
@@ -23,14 +23,15 @@ from typing import Any, Iterator
 
 SCENE_ENV_VAR = "HIP_LITE_SCENE"
 SCENES = ("legacy", "compliant", "calibrated")
+DEFAULT_SCENE = "calibrated"
 CALIBRATED_DOMAINS = ("paint-block", "object-arrange")
 OBJECT_SCALE = {"legacy": 1.0, "compliant": 1.0, "calibrated": 1.25}
 SUCTION_STROKE = {"legacy": 0.0, "compliant": 0.025, "calibrated": 0.025}   # m
 
 
 def active_scene() -> str:
-    """`$HIP_LITE_SCENE` (default "legacy"); raises ValueError naming the valid scenes."""
-    scene = os.environ.get(SCENE_ENV_VAR, "legacy")
+    """`$HIP_LITE_SCENE` (default `DEFAULT_SCENE`); raises ValueError naming the valid scenes."""
+    scene = os.environ.get(SCENE_ENV_VAR, DEFAULT_SCENE)
     if scene not in SCENES:
         raise ValueError(f"unknown scene {scene!r} in ${SCENE_ENV_VAR}; valid scenes: {', '.join(SCENES)}")
     return scene
@@ -44,6 +45,13 @@ def scene_of(env: str) -> str:
 def calibrated(env: str) -> bool:
     """Whether domain `env` is built with the calibrated scene (and needs its own models) in this process."""
     return scene_of(env) == "calibrated"
+
+
+def command_prefix(env: str) -> str:
+    """What a shell command that trains or reads `env`'s models in this process's scene sets first: nothing on the
+    default scene (or for kitchen-tasks), else `HIP_LITE_SCENE=<scene> ` (the compliant cup reads legacy models)."""
+    models = "calibrated" if calibrated(env) else "legacy"
+    return f"{SCENE_ENV_VAR}={models} " if env in CALIBRATED_DOMAINS and models != DEFAULT_SCENE else ""
 
 
 def object_scale(env: str) -> float:

@@ -24,7 +24,7 @@ from hip_lite.core import distributed
 from hip_lite.core.cache import ArtifactCache
 from hip_lite.core.parallel import progress_enabled
 from hip_lite.core.scene import legacy_scene, scene_tag
-from hip_lite.core.weights import load_if_released, weights_info
+from hip_lite.core.weights import is_released, load_if_released, weights_info
 
 CHECKPOINT_EVERY_S = 120.0
 _USE_RELEASES = contextvars.ContextVar("use_releases", default=True)
@@ -141,13 +141,16 @@ def legacy_start(weights: str, identity: Any) -> tuple[dict, TrainLog] | None:
     model, as initial weights with an empty log (it then trains its whole budget); None elsewhere."""
     if scene_tag(identity) is None or any(k in identity for k in READS_OTHER_MODELS):
         return None   # a model that reads another's outputs would start from weights fitted to the legacy one's
-    state = legacy_release(weights)
+    state = legacy_release(weights, identity.get("train_tasks"))
     return None if state is None else (state, TrainLog(start_only=True))
 
 
-def legacy_release(weights: str) -> dict | None:
-    """The legacy scene's release `weights` (whatever its config), None where there is none; corrupt ones raise."""
+def legacy_release(weights: str, train_tasks: int | None) -> dict | None:
+    """The legacy scene's release `weights` if trained on `train_tasks` tasks (whatever its other settings), None
+    where there is none; corrupt ones raise. A smaller run (ci scale) starts afresh, as on the legacy scene."""
     with legacy_scene():
+        if not is_released(weights) or weights_info(weights)["config"].get("train_tasks") != train_tasks:
+            return None
         return load_if_released(weights, None)
 
 

@@ -12,7 +12,7 @@ from hip_lite.core.cache import ArtifactCache
 from hip_lite.core.release import TrainedModel
 from hip_lite.core.text import TextEncoder
 from hip_lite.core.weights import WeightsError, load_weights
-from hip_lite.visual.noise_model import CODE_VERSION, DiffusionConfig, VideoDiffusion, identity, net_from_ema
+from hip_lite.visual.noise_model import CODE_VERSION, DiffusionConfig, VideoDiffusion, fewer_tasks, identity, net_from_ema
 from hip_lite.visual.video_autoencoder import TriplaneAutoencoder
 
 RELEASED_SNAPSHOT_EVERY = 4000  # steps between the snapshots that ship: 8 points for a 32,000-step curve
@@ -43,8 +43,13 @@ def snapshots(cfg: DiffusionConfig, autoencoder: TriplaneAutoencoder, lm: TextEn
 
 
 def _snapshot_states(cfg: DiffusionConfig, autoencoder, lm, cache: ArtifactCache, released: bool):
-    """(config, step, EMA state) of every snapshot found, in training order."""
-    history = [replace(cfg, grounding_heads=0), cfg] if cfg.grounding_heads else [cfg]
+    """(config, step, EMA state) of every snapshot found, in training order: a grown model's runs on the smaller
+    D_video it was trained on from come first (`noise_model.fewer_tasks`), and an ungrounded run before them."""
+    history = [cfg]
+    while history[0].extra_tasks or history[0].recovery_tasks:
+        history.insert(0, fewer_tasks(history[0]))
+    if cfg.grounding_heads:
+        history.insert(0, replace(history[0], grounding_heads=0))
     for config in history:
         key = identity(config, autoencoder, lm)
         for step in range(config.snapshot_every, config.steps + 1, config.snapshot_every):

@@ -169,7 +169,7 @@ def _from_legacy_scene(cfg: DiffusionConfig) -> tuple[dict, TrainLog] | None:
     look alike in both scenes; the data's standardisation is reset from the new latents (`make_loss`)."""
     if scene_tag({"env": cfg.env}) is None or cfg.condition != "subgoal":   # HiP's legacy model reads subgoals
         return None
-    if (state := legacy_release(MODEL.weights_name(cfg.env))) is None:
+    if (state := legacy_release(MODEL.weights_name(cfg.env), cfg.train_tasks)) is None:
         return None
     state["ema_updates"] = torch.zeros((), dtype=torch.long)   # steps count from this start
     return {**state, **net_from_ema(state)}, TrainLog()

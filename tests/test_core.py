@@ -228,6 +228,12 @@ def test_committed_hip_summary_is_in_percent_beside_the_papers_numbers(monkeypat
     assert results.success_summary(["kitchen-tasks"], "baselines") == []   # another notebook's result: none committed
     lines = results.success_lines(rows)
     assert len(lines) == 3 and "83.5 +- 10.2" in lines[1] and lines[2].split()[2:4] == ["-", "20.0"]
+    # a paint-block result recorded before records named their scene was measured on the legacy one (the default then)
+    assert results.measured_scene({"seeds": [0]}, "paint-block") == "legacy"
+    assert results.measured_scene({"scene": "calibrated"}, "object-arrange") == "calibrated"
+    assert results.measured_scene({"scene": "calibrated"}, "kitchen-tasks") is None and rows[0]["scene"] is None
+    marked = results.success_lines([{**rows[0], "env": "paint-block", "scene": "another"}])
+    assert marked[1].startswith("paint-block (another)  hip")
     from hip_lite.report.visualize import success_chart
     fig = success_chart(rows)      # one bar per (planner, split): hip seen and unseen, hip-no-refinement unseen
     assert len(fig.axes[0].patches) == 3

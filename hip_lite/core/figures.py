@@ -13,6 +13,7 @@ from pathlib import Path
 from hip_lite import REPO_ROOT
 from hip_lite.core.cache import atomic_write_bytes
 from hip_lite.core.provenance import provenance
+from hip_lite.core.scene import active_scene
 
 RUNS_ENV_VAR = "HIP_LITE_RUNS"
 _STARTED = time.time()  # wall time is measured from the first import of hip_lite.core.figures
@@ -29,8 +30,9 @@ def figures_dir(scale: str) -> Path:
 
 
 def _record(scale: str, seeds, tasks, fields: dict) -> dict:
+    """The provenance of a figure or result, with the scene paint-block and object-arrange were built in."""
     return provenance(scale=scale, seeds=seeds, tasks=tasks, wall_time_s=round(time.time() - _STARTED, 1),
-                      **fields)
+                      **{"scene": active_scene(), **fields})
 
 
 def _write_json(path: Path, obj) -> None:

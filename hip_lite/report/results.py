@@ -11,6 +11,7 @@ from typing import Callable
 
 from hip_lite.core.figures import load_provenance, load_result, save_result
 from hip_lite.core.scales import get_scale
+from hip_lite.core.scene import CALIBRATED_DOMAINS, scene_of
 from hip_lite.envs import get_domain
 from hip_lite.planners.evaluation import do_nothing_success, percent_mean_and_stderr
 from hip_lite.report.paper import PAPER_SECONDS_PER_SUBGOAL, paper_success
@@ -137,7 +138,7 @@ def success_summary(env_names, result: str) -> list[dict]:
         committed, provenance = load_result(f"{result}_{env}", "full"), load_provenance(f"{result}_{env}", "full")
         floors = {}
         for planner, by_split in (committed or {}).get("success", {}).items():
-            row = {"env": env, "planner": planner}
+            row = {"env": env, "planner": planner, "scene": measured_scene(provenance, env)}
             for split, values in by_split.items():
                 row[split], row[f"paper_{split}"] = percent_mean_and_stderr(values), paper_success(planner, env, split)
                 if get_domain(env).starts_partly_done:
@@ -148,13 +149,24 @@ def success_summary(env_names, result: str) -> list[dict]:
     return rows
 
 
+def measured_scene(provenance: dict | None, env: str) -> str | None:
+    """The scene a committed result of `env` was measured in: its record's, or for a paint-block / object-arrange
+    result recorded before records named one, the legacy scene (the default then); None for kitchen-tasks."""
+    if env not in CALIBRATED_DOMAINS:
+        return None
+    return (provenance or {}).get("scene", "legacy")
+
+
 def success_lines(rows: list[dict]) -> list[str]:
-    """`success_summary` rows as a fixed-width table: ours on each split, the paper's, the do-nothing floor."""
+    """`success_summary` rows as a fixed-width table: ours on each split, the paper's, the do-nothing floor; a
+    domain measured in another scene than this process builds is marked with it."""
     fmt = lambda v: f"{v[0]:5.1f} +- {v[1]:4.1f}" if v else "-"
-    lines = [f"{'domain':<16}{'planner':<22}{'seen':>14}{'unseen':>14}   paper seen / unseen       "
+    labels = [r["env"] + (f" ({r['scene']})" if r.get("scene") not in (None, scene_of(r["env"])) else "") for r in rows]
+    width = max([16] + [len(label) + 2 for label in labels])
+    lines = [f"{'domain':<{width}}{'planner':<22}{'seen':>14}{'unseen':>14}   paper seen / unseen       "
              "do nothing seen / unseen"]
-    for r in rows:
-        lines.append(f"{r['env']:<16}{r['planner']:<22}{fmt(r.get('seen')):>14}{fmt(r.get('unseen')):>14}   "
+    for r, label in zip(rows, labels):
+        lines.append(f"{label:<{width}}{r['planner']:<22}{fmt(r.get('seen')):>14}{fmt(r.get('unseen')):>14}   "
                      f"{fmt(r.get('paper_seen'))} / {fmt(r.get('paper_unseen'))}"
                      + (f"   {fmt(r.get('do_nothing_seen'))} / {fmt(r.get('do_nothing_unseen'))}"
                         if "do_nothing_unseen" in r else ""))

@@ -12,7 +12,8 @@ from hip_lite.core.cache import ArtifactCache
 from hip_lite.core.release import TrainedModel
 from hip_lite.core.text import TextEncoder
 from hip_lite.core.weights import WeightsError, load_weights
-from hip_lite.visual.noise_model import CODE_VERSION, DiffusionConfig, VideoDiffusion, fewer_tasks, identity, net_from_ema
+from hip_lite.visual.noise_model import (CODE_VERSION, DiffusionConfig, VideoDiffusion, fewer_tasks, identity,
+                                        net_from_ema)
 from hip_lite.visual.video_autoencoder import TriplaneAutoencoder
 
 RELEASED_SNAPSHOT_EVERY = 4000  # steps between the snapshots that ship: 8 points for a 32,000-step curve

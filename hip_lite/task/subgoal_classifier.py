@@ -79,6 +79,8 @@ _FROM_CYCLE = {"pixel_tokens_from": {"pixel_tokens": False, "pixel_tokens_from":
                "grown_from": {"grown_tasks": 0, "grown_from": 1, "grown_recovery_tasks": 0, "recovery_from": 0},
                "recovery_from": {"grown_recovery_tasks": 0, "recovery_from": 0},
                "more_recovery_from": {"more_recovery_tasks": 0, "more_recovery_from": 1}}
+# A single cycle (ci scale): every later cycle's option at its first cycle's value; pixel tokens, if any, from the start.
+_ONE_CYCLE = {k: v for earlier in _FROM_CYCLE.values() for k, v in earlier.items() if k != "pixel_tokens"}
 
 
 # The calibrated f_phi's steps with its scene targets. Paint-block's continues from its legacy release; their loss
@@ -126,9 +128,7 @@ def classifier_config(env: str, scale: str, train_tasks: int | None = None) -> C
             full = replace(full, cycles=max(full.cycles, first), more_recovery_tasks=tasks, more_recovery_from=first)
     cfg = full if get_scale(scale).name == "full" else replace(full, train_tasks=get_scale(scale).train_tasks,
                                                                  steps=100, batch_size=32, extra_tasks=0, cycles=1,
-                                                                 pixel_tokens_from=1, grown_tasks=0, grown_from=1,
-                                                                 grown_recovery_tasks=0, recovery_from=0,
-                                                                 more_recovery_tasks=0, more_recovery_from=1)
+                                                                 **_ONE_CYCLE)
     return cfg if train_tasks is None else replace(cfg, train_tasks=train_tasks)
 
 

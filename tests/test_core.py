@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 import torch
 
+from hip_lite.core import scene
 from hip_lite.core.cache import ArtifactCache, artifact_key, source_hash
 from hip_lite.core.figures import figures_dir, load_provenance, load_result, save_figure, save_result
 from hip_lite.core.scales import get_scale
@@ -93,7 +94,8 @@ def test_figures_go_to_runs_below_full_scale(isolated_outputs):
     assert png.parent == figures_dir("ci") == isolated_outputs / "runs" / "ci" / "figures"
     assert png.exists() and png.with_suffix(".pdf").exists()
     record = json.loads(png.with_suffix(".json").read_text())
-    assert {"scale", "seeds", "tasks", "commit", "device", "wall_time_s"} <= set(record)
+    assert {"scale", "seeds", "tasks", "scene", "commit", "device", "wall_time_s"} <= set(record)
+    assert record["scene"] == scene.active_scene()     # what results.measured_scene reads back
     save_result({"acc": 0.5}, "table", "ci", seeds=[0], tasks=3)
     assert load_result("table", "ci") == {"acc": 0.5}
     assert load_provenance("table", "ci")["seeds"] == [0] and load_result("nothing", "ci") is None
